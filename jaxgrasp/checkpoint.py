@@ -1,0 +1,235 @@
+"""Checkpoints: the only module that talks to orbax.
+
+A checkpoint directory (e.g. ``checkpoints/cornell.ckpt``) is an orbax ``CheckpointManager`` root with one
+numbered sub-directory per saved step. Each step holds up to five items:
+
+- ``variables``: ``{'params', 'batch_stats'}``, everything needed to run the network;
+- ``train``: optimiser state, step, epoch and PRNG key, needed only to resume training;
+- ``network``: JSON ``{'name': ..., 'options': {...}}`` from which ``jaxgrasp.models.build`` rebuilds the net;
+- ``config``: JSON of the full run configuration;
+- ``data``: JSON holding the data iterator state, so a resumed run sees exactly the batches it would have.
+
+Only ``variables`` and ``network`` are required: ``train.import_torch`` writes just those, and every reader
+(fine-tuning, evaluation, export) restores ``variables`` alone.
+
+Writes are atomic: orbax writes each step into a temporary directory and renames it when complete, so a run
+killed during a save leaves the previous step readable. Saves are asynchronous; ``close()`` (or the context
+manager) waits for them. Paths are made absolute here because orbax fails on relative ones only inside its
+background thread.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+from typing import Any, Mapping
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+from orbax.checkpoint import checkpoint_managers as ocp_policies
+
+ITEMS = ("variables", "train", "network", "config", "data")
+_ARRAY_ITEMS = ("variables", "train")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, unreadable, or does not fit the tree it is restored into."""
+
+
+def _path_str(path: tuple) -> str:
+    return "/".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))) for k in path)
+
+
+def _leaf_shapes(tree: Any) -> dict[str, tuple]:
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {_path_str(p): tuple(getattr(leaf, "shape", np.shape(leaf))) for p, leaf in leaves}
+
+
+def check_tree_matches(stored: Any, target: Any, *, what: str, where: str) -> None:
+    """Raise CheckpointError naming the first path where two trees differ in structure or shape."""
+    stored_shapes, target_shapes = _leaf_shapes(stored), _leaf_shapes(target)
+    for path in sorted(set(stored_shapes) | set(target_shapes)):
+        if path not in stored_shapes:
+            raise CheckpointError(f"{where}: {what} has no parameter {path!r} that the target network expects")
+        if path not in target_shapes:
+            raise CheckpointError(f"{where}: {what} has parameter {path!r} that the target network lacks")
+        if stored_shapes[path] != target_shapes[path]:
+            raise CheckpointError(
+                f"{where}: {what} parameter {path!r} has shape {stored_shapes[path]}, "
+                f"the target network expects {target_shapes[path]}"
+            )
+
+
+class CheckpointStore:
+    """One run's checkpoints: keep the best ``keep_best`` by ``metric`` and always the latest.
+
+    ``metric`` is a key of the metrics dict passed to ``save`` (higher is better); steps saved without metrics
+    count only as "latest".
+    """
+
+    def __init__(self, directory: str | os.PathLike, *, keep_best: int = 3, metric: str = "val_accuracy",
+                 read_only: bool = False):
+        self.directory = pathlib.Path(directory).expanduser().absolute()
+        if read_only and not self.directory.is_dir():
+            raise CheckpointError(f"{self.directory}: no such checkpoint directory")
+        self.metric = metric
+        policy = ocp_policies.AnyPreservationPolicy([
+            ocp_policies.LatestN(n=1),
+            ocp_policies.BestN(get_metric_fn=lambda m: m[metric], n=keep_best,
+                               keep_checkpoints_without_metrics=False),
+        ])
+        options = ocp.CheckpointManagerOptions(
+            preservation_policy=policy,
+            best_fn=lambda m: m[metric],
+            best_mode="max",
+            create=not read_only,
+            read_only=read_only,
+            cleanup_tmp_directories=not read_only,
+        )
+        handlers = {name: (ocp.StandardCheckpointHandler() if name in _ARRAY_ITEMS else ocp.JsonCheckpointHandler())
+                    for name in ITEMS}
+        self._manager = ocp.CheckpointManager(self.directory, options=options, item_handlers=handlers)
+
+    # -- writing -------------------------------------------------------------------------------------------
+    def save(self, step: int, *, variables: Mapping[str, Any], network: Mapping[str, Any],
+             train: Mapping[str, Any] | None = None, config: Mapping[str, Any] | None = None,
+             data: Mapping[str, Any] | None = None, metrics: Mapping[str, float] | None = None) -> None:
+        """Start an asynchronous, atomic save of one step (``close``/``wait`` to finish it)."""
+        items = {
+            "variables": ocp.args.StandardSave(dict(variables)),
+            "network": ocp.args.JsonSave(dict(network)),
+        }
+        if train is not None:
+            items["train"] = ocp.args.StandardSave(dict(train))
+        if config is not None:
+            items["config"] = ocp.args.JsonSave(_jsonable(config))
+        if data is not None:
+            items["data"] = ocp.args.JsonSave(_jsonable(data))
+        metrics = None if metrics is None else {k: float(v) for k, v in metrics.items()}
+        self._manager.save(int(step), args=ocp.args.Composite(**items), metrics=metrics, force=True)
+
+    def wait(self) -> None:
+        self._manager.wait_until_finished()
+
+    def close(self) -> None:
+        self._manager.wait_until_finished()
+        self._manager.close()
+
+    def __enter__(self) -> "CheckpointStore":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- reading -------------------------------------------------------------------------------------------
+    def steps(self) -> list[int]:
+        return list(self._manager.all_steps())
+
+    def latest_step(self) -> int | None:
+        return self._manager.latest_step()
+
+    def best_step(self) -> int | None:
+        return self._manager.best_step()
+
+    def _resolve(self, step: int | str | None) -> int:
+        if step in (None, "latest"):
+            resolved = self.latest_step()
+        elif step == "best":
+            resolved = self.best_step()
+        else:
+            resolved = int(step)
+            if resolved not in self.steps():
+                raise CheckpointError(f"{self.directory}: no step {resolved}; saved steps are {self.steps()}")
+        if resolved is None:
+            raise CheckpointError(f"{self.directory}: holds no finished checkpoint")
+        return resolved
+
+    def _has_item(self, step: int, item: str) -> bool:
+        return (self.directory / str(step) / item).exists()
+
+    def read_json(self, item: str, step: int | str | None = None) -> dict | None:
+        """The ``network``, ``config`` or ``data`` JSON item, or None when that step did not save it."""
+        resolved = self._resolve(step)
+        if not self._has_item(resolved, item):
+            return None
+        out = self._manager.restore(resolved, args=ocp.args.Composite(**{item: ocp.args.JsonRestore()}))
+        return out[item]
+
+    def restore_variables(self, target: Mapping[str, Any], step: int | str | None = None) -> dict:
+        """Restore ``{'params', 'batch_stats'}`` into the structure of ``target`` (e.g. a fresh init).
+
+        A stored tree that differs from ``target`` is an error naming the first mismatched path.
+        """
+        resolved = self._resolve(step)
+        self._check(resolved, "variables", target)
+        out = self._manager.restore(resolved, args=ocp.args.Composite(
+            variables=ocp.args.StandardRestore(_abstract(target))))
+        return dict(out["variables"])
+
+    def restore_train(self, target: Mapping[str, Any], step: int | str | None = None) -> dict:
+        """Restore the optimiser state, step, epoch and key saved for resuming."""
+        resolved = self._resolve(step)
+        if not self._has_item(resolved, "train"):
+            raise CheckpointError(f"{self.directory}/{resolved}: holds no training state (not resumable)")
+        self._check(resolved, "train", target)
+        out = self._manager.restore(resolved, args=ocp.args.Composite(
+            train=ocp.args.StandardRestore(_abstract(target))))
+        return dict(out["train"])
+
+    def _check(self, step: int, item: str, target: Any) -> None:
+        try:
+            stored = self._manager.item_metadata(step)[item]
+        except Exception as exc:  # orbax raises several types for unreadable metadata
+            raise CheckpointError(f"{self.directory}/{step}/{item}: unreadable ({exc})") from exc
+        stored_tree = getattr(stored, "tree", stored)
+        check_tree_matches(stored_tree, target, what=f"the checkpoint's {item}", where=f"{self.directory}/{step}")
+
+
+def _abstract(tree: Any) -> Any:
+    return jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, tree)
+
+
+def _jsonable(obj: Any) -> Any:
+    """Round-trip through json so tuples, numpy scalars and paths are stored as plain JSON."""
+    def default(o):
+        if isinstance(o, (np.integer, np.floating, np.bool_)):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        if isinstance(o, (pathlib.Path, os.PathLike)):
+            return os.fspath(o)
+        if isinstance(o, bytes):
+            return o.decode("utf-8")
+        raise TypeError(f"cannot store {type(o).__name__} in a checkpoint's JSON")
+    return json.loads(json.dumps(obj, default=default))
+
+
+def save_variables(directory: str | os.PathLike, variables: Mapping[str, Any], network: Mapping[str, Any],
+                   *, step: int = 0, config: Mapping[str, Any] | None = None) -> pathlib.Path:
+    """Write a checkpoint holding only network and variables (imports, exports, fine-tuning inits)."""
+    with CheckpointStore(directory) as store:
+        store.save(step, variables=variables, network=network, config=config)
+    return store.directory
+
+
+def load_network(directory: str | os.PathLike, step: int | str | None = None) -> tuple[dict, dict, dict | None]:
+    """Open a checkpoint directory: returns (network spec, variables, config), building the net to restore.
+
+    ``step`` may be an int, "latest" (default) or "best".
+    """
+    from jaxgrasp import models  # models never import checkpoint, so this stays one-way
+
+    store = CheckpointStore(directory, read_only=True)
+    try:
+        network = store.read_json("network", step)
+        if network is None:
+            raise CheckpointError(f"{store.directory}: step has no 'network' item; cannot tell which net to build")
+        model = models.build(network["name"], **network.get("options", {}))
+        target = models.init_variables(model, jax.random.key(0), input_size=(32, 32))
+        variables = store.restore_variables(target, step)
+        config = store.read_json("config", step)
+    finally:
+        store.close()
+    return network, variables, config

@@ -1,0 +1,133 @@
+"""The augmented Cornell crops of Chu et al. 2018 (`Images/*.png`, `Annotations/*.txt`): reader and parser,
+and the box-to-rectangle conversion the crop and Jacquard formats share.
+
+Annotation lines are `cls xmin ymin xmax ymax`: the box centre is the grasp centre, xmax - xmin the opening
+width, ymax - ymin the jaw size, and cls in 1..19 the orientation, theta_deg = (cls - 1) * 10 - 90, the angle
+of the closing direction (positive anti-clockwise on screen, image y down). The box is an axis-aligned
+stand-in for the rotated rectangle, which we rebuild from those numbers. An empty annotation file is a sample
+without grasps (the real set has some). The format has no depth: asking for depth is a DataError.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+
+import numpy as np
+
+from jaxgrasp.data.images import read_rgb
+from jaxgrasp.data.sample import DataError, GraspSample
+
+CROP_CLASSES = 19  # cls 1..19 <-> -90..+90 degrees in 10-degree steps
+
+
+def box_to_rectangles(cx, cy, angle, width, jaw) -> np.ndarray:
+    """(N, 4, 2) corners from centres, closing-direction angles (radians), opening widths and jaw sizes.
+
+    p0->p1 runs along the closing direction d = (cos a, -sin a) (y is down, so a positive angle turns
+    anti-clockwise on screen) and has length `width`; p1->p2 runs along n = (sin a, cos a), length `jaw`.
+    Same corner order as GG-CNN's `Grasp.as_gr`.
+    """
+    cx, cy, angle, width, jaw = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (cx, cy, angle, width, jaw))
+    d = np.stack([np.cos(angle), -np.sin(angle)], axis=-1) * (width / 2)[:, None]
+    n = np.stack([np.sin(angle), np.cos(angle)], axis=-1) * (jaw / 2)[:, None]
+    c = np.stack([cx, cy], axis=-1)
+    return np.stack([c - d - n, c + d - n, c + d + n, c - d + n], axis=1)
+
+
+def class_to_crop_angle(cls) -> np.ndarray:
+    """Radians of the crop annotations' orientation class: (cls - 1) * 10 - 90 degrees."""
+    return np.deg2rad((np.asarray(cls, dtype=np.float64) - 1) * 10.0 - 90.0)
+
+
+def read_crop_annotations(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """((N, 4, 2) float64 rectangles, (N,) int64 orientation classes 1..19) of one annotation file.
+
+    Raises DataError naming the file and line for a line that is not 5 numbers, a class outside 1..19,
+    or a box with xmax < xmin or ymax < ymin.
+    """
+    path = os.fspath(path)
+    try:
+        with open(path) as f:
+            lines = f.read().splitlines()
+    except OSError as e:
+        raise DataError(f"{path}: cannot read crop annotation file ({e.strerror})") from e
+    rows, classes = [], []
+    for number, line in enumerate(lines, start=1):
+        fields = line.split()
+        if not fields:
+            continue
+        if len(fields) != 5:
+            raise DataError(f"{path}: line {number}: expected 'cls xmin ymin xmax ymax', got {len(fields)} "
+                            f"fields: {line!r}")
+        try:
+            values = [float(v) for v in fields]
+        except ValueError:
+            raise DataError(f"{path}: line {number}: non-numeric field in {line!r}") from None
+        cls, xmin, ymin, xmax, ymax = values
+        if cls != int(cls) or not 1 <= cls <= CROP_CLASSES:
+            raise DataError(f"{path}: line {number}: orientation class {fields[0]!r} is not an integer in "
+                            f"1..{CROP_CLASSES}")
+        if not np.isfinite(values).all() or xmax < xmin or ymax < ymin:
+            raise DataError(f"{path}: line {number}: box {fields[1:]} is not xmin ymin xmax ymax with "
+                            "xmin <= xmax, ymin <= ymax")
+        rows.append((xmin, ymin, xmax, ymax))
+        classes.append(int(cls))
+    classes = np.asarray(classes, dtype=np.int64)
+    if not rows:
+        return np.zeros((0, 4, 2), dtype=np.float64), classes
+    xmin, ymin, xmax, ymax = np.asarray(rows, dtype=np.float64).T
+    rectangles = box_to_rectangles((xmin + xmax) / 2, (ymin + ymax) / 2, class_to_crop_angle(classes),
+                                   xmax - xmin, ymax - ymin)
+    return rectangles, classes
+
+
+class CornellCropsReader:
+    """Random access to a crop set: one sample per `Annotations/<name>.txt`, image `Images/<name>.png`.
+
+    RGB only (use_depth=True makes every sample a DataError). Picklable; files are read in `__getitem__`.
+    """
+
+    def __init__(self, root: str | os.PathLike, *, use_rgb: bool = True, use_depth: bool = False):
+        self.root = os.fspath(root)
+        self.use_rgb = use_rgb
+        self.use_depth = use_depth
+        annotations = os.path.join(self.root, "Annotations")
+        if not os.path.isdir(annotations):
+            raise DataError(f"{annotations}: folder does not exist (expected <root>/Images and "
+                            "<root>/Annotations of the Chu et al. crop format)")
+        files = sorted(glob.glob(os.path.join(glob.escape(annotations), "*.txt")))
+        if not files:
+            raise DataError(f"{annotations}: no *.txt annotation files")
+        self.names = [os.path.basename(p)[: -len(".txt")] for p in files]
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __getitem__(self, i: int) -> GraspSample:
+        return self.load(i)
+
+    def paths(self, i: int) -> dict[str, str]:
+        name = self.names[i]
+        return {"rgb": os.path.join(self.root, "Images", name + ".png"),
+                "grasps": os.path.join(self.root, "Annotations", name + ".txt")}
+
+    def angle_classes(self, i: int) -> np.ndarray:
+        """(N,) orientation classes 1..19 of sample i's rectangles, as annotated."""
+        return read_crop_annotations(self.paths(i)["grasps"])[1]
+
+    def load(self, i: int, *, rgb: bool | None = None, depth: bool | None = None) -> GraspSample:
+        """Sample i; `rgb`/`depth` override use_rgb/use_depth."""
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"sample {i} out of range for {len(self)} samples in {self.root}")
+        paths = self.paths(i)
+        if self.use_depth if depth is None else depth:
+            raise DataError(f"{paths['rgb']}: depth asked for, but the crop format (Chu et al. 2018) has RGB "
+                            "images only; pass use_depth=False")
+        rectangles, _ = read_crop_annotations(paths["grasps"])
+        used = {"grasps": paths["grasps"]}
+        image = None
+        if self.use_rgb if rgb is None else rgb:
+            image = read_rgb(paths["rgb"])
+            used["rgb"] = paths["rgb"]
+        return GraspSample(name=self.names[i], rectangles=rectangles, rgb=image, paths=used)

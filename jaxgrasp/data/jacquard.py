@@ -1,0 +1,118 @@
+"""The Jacquard data set layout (simulated scenes): reader and grasp-file parser.
+
+Files per view, anywhere below the root: `N_<id>_RGB.png` (1024x1024), `N_<id>_perfect_depth.tiff` and
+`N_<id>_stereo_depth.tiff` (float32 metres, LZW-compressed; stereo marks failed matches with -1, which
+in-painting fills), `N_<id>_grasps.txt` with one `x;y;theta;w;h` line per grasp.
+
+Grasp lines follow GG-CNN's `load_jacquard_grasps`, which builds `Grasp(center=(y, x), angle=-theta in
+radians, length=w, width=h)`: theta is in degrees with the opposite sign to our convention, w is the
+opening width (along the closing direction, GG-CNN's "length") and h the jaw size (GG-CNN's "width").
+A view without a grasps file is a DataError naming the missing file unless `require_grasps=False`
+(then it has 0 rectangles), which is how the depth/RGB loading is tested on the real views we have.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+
+import numpy as np
+
+from jaxgrasp.data.crops import box_to_rectangles
+from jaxgrasp.data.depth import inpaint_depth
+from jaxgrasp.data.images import read_depth, read_rgb
+from jaxgrasp.data.sample import DataError, GraspSample, empty_rectangles
+
+DEPTH_KINDS = ("perfect", "stereo")
+_SUFFIXES = ("_RGB.png", "_perfect_depth.tiff", "_stereo_depth.tiff", "_grasps.txt")
+
+
+def read_jacquard_grasps(path: str | os.PathLike) -> np.ndarray:
+    """(N, 4, 2) float64 rectangles of a Jacquard `_grasps.txt` file (see the module docstring)."""
+    path = os.fspath(path)
+    try:
+        with open(path) as f:
+            lines = f.read().splitlines()
+    except OSError as e:
+        raise DataError(f"{path}: cannot read Jacquard grasp file ({e.strerror})") from e
+    rows = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        fields = line.strip().split(";")
+        if len(fields) != 5:
+            raise DataError(f"{path}: line {number}: expected 'x;y;theta;w;h', got {len(fields)} fields: {line!r}")
+        try:
+            rows.append([float(v) for v in fields])
+        except ValueError:
+            raise DataError(f"{path}: line {number}: non-numeric field in {line!r}") from None
+    if not rows:
+        return empty_rectangles()
+    x, y, theta, w, h = np.asarray(rows, dtype=np.float64).T
+    return box_to_rectangles(x, y, -np.deg2rad(theta), w, h)
+
+
+class JacquardReader:
+    """Random access to Jacquard views; `depth` picks 'perfect' (rendered) or 'stereo' depth. Picklable."""
+
+    def __init__(self, root: str | os.PathLike, *, use_depth: bool = True, use_rgb: bool = True,
+                 depth: str = "perfect", require_grasps: bool = True):
+        if depth not in DEPTH_KINDS:
+            raise ValueError(f"depth must be one of {DEPTH_KINDS}, got {depth!r}")
+        self.root = os.fspath(root)
+        self.use_depth = use_depth
+        self.use_rgb = use_rgb
+        self.depth = depth
+        self.require_grasps = require_grasps
+        if not os.path.isdir(self.root):
+            raise DataError(f"{self.root}: Jacquard data folder does not exist")
+        prefixes = set()
+        for suffix in _SUFFIXES:
+            for p in glob.glob(os.path.join(glob.escape(self.root), "**", "*" + suffix), recursive=True):
+                prefixes.add(p[: -len(suffix)])
+        if not prefixes:
+            raise DataError(f"{self.root}: no Jacquard files (*_RGB.png, *_perfect_depth.tiff, *_grasps.txt) "
+                            "below this folder")
+        self._prefixes = sorted(prefixes, key=lambda p: os.path.relpath(p, self.root))
+        self.names = [os.path.relpath(p, self.root).replace(os.sep, "/") for p in self._prefixes]
+
+    def __len__(self) -> int:
+        return len(self._prefixes)
+
+    def __getitem__(self, i: int) -> GraspSample:
+        return self.load(i)
+
+    def paths(self, i: int) -> dict[str, str]:
+        p = self._prefixes[i]
+        return {"rgb": p + "_RGB.png", "depth": p + f"_{self.depth}_depth.tiff", "grasps": p + "_grasps.txt"}
+
+    def load(self, i: int, *, rgb: bool | None = None, depth: bool | None = None) -> GraspSample:
+        """Sample i; `rgb`/`depth` override use_rgb/use_depth."""
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"sample {i} out of range for {len(self)} samples in {self.root}")
+        paths = self.paths(i)
+        used = {}
+        if os.path.isfile(paths["grasps"]):
+            rectangles = read_jacquard_grasps(paths["grasps"])
+            used["grasps"] = paths["grasps"]
+        elif self.require_grasps:
+            raise DataError(f"{paths['grasps']}: grasp file does not exist (pass require_grasps=False to "
+                            "load views without labels)")
+        else:
+            rectangles = empty_rectangles()
+        image = None
+        if self.use_rgb if rgb is None else rgb:
+            image = read_rgb(paths["rgb"])
+            used["rgb"] = paths["rgb"]
+        depth_image = None
+        if self.use_depth if depth is None else depth:
+            raw = read_depth(paths["depth"])
+            try:
+                depth_image = inpaint_depth(raw)
+            except ValueError as e:
+                raise DataError(f"{paths['depth']}: {e}") from None
+            used["depth"] = paths["depth"]
+        if image is not None and depth_image is not None and image.shape[:2] != depth_image.shape:
+            raise DataError(f"{paths['depth']}: depth is {depth_image.shape}, but {paths['rgb']} is "
+                            f"{image.shape[:2]}: expected the same size")
+        return GraspSample(name=self.names[i], rectangles=rectangles, rgb=image, depth=depth_image, paths=used)

@@ -1,0 +1,47 @@
+"""The one sample type every reader returns, and the error every reader raises for a bad file."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+class DataError(ValueError):
+    """A data file is missing, unreadable or malformed; the message names the file (and line) and what is wrong."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspSample:
+    """One image with its grasp rectangles.
+
+    rectangles: (N, 4, 2) float64 corners (x, y) per rectangle; p0->p1 along the closing direction.
+    rgb: (H, W, 3) uint8 in RGB order, or None when not asked for / not in the format.
+    depth: (H, W) float32 metres with holes in-painted, or None.
+    object_ids: (N,) int64 object id of each rectangle when the data set labels objects, else None.
+    negatives: (M, 4, 2) float64 negative rectangles when the data set has them, else None.
+    skipped_rectangles: positive rectangles dropped from the label file because a coordinate was NaN.
+    paths: the source files by role ('rgb', 'depth', 'grasps', 'negatives', 'object_ids', ...).
+    """
+
+    name: str
+    rectangles: np.ndarray
+    rgb: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    object_ids: np.ndarray | None = None
+    negatives: np.ndarray | None = None
+    skipped_rectangles: int = 0
+    paths: dict[str, str] = dataclasses.field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int] | None:
+        """(H, W) of whichever image is present, None when neither is loaded."""
+        for image in (self.rgb, self.depth):
+            if image is not None:
+                return int(image.shape[0]), int(image.shape[1])
+        return None
+
+
+def empty_rectangles() -> np.ndarray:
+    """A (0, 4, 2) float64 array: the rectangles of a sample without grasps."""
+    return np.zeros((0, 4, 2), dtype=np.float64)

@@ -1,0 +1,112 @@
+"""Host-side reference decoding of one image's network maps into grasps, as GG-CNN post-processes them.
+
+numpy/scipy only (no JAX), deterministic, so that an on-device decoder can be tested against it:
+
+1. `smooth_maps`: q = gaussian(q, 2), angle = gaussian(atan2(sin, cos) / 2, 2),
+   width_px = gaussian(width * width_scale, 1). scipy.ndimage.gaussian_filter with mode='nearest' and
+   truncate=4 is what GG-CNN's skimage.filters.gaussian computes; all in float64.
+2. `decode_grasps`: local maxima like skimage's peak_local_max(min_distance, threshold_abs, num_peaks,
+   exclude_border=True) as GG-CNN calls it: a peak equals the maximum of its (2 d + 1)^2 window (clipped
+   at the image edge), is > threshold, and lies at least d pixels from every border. Candidates are taken
+   in order of (quality descending, row, column); one within d pixels (Chebyshev) of a kept peak, which
+   can only happen on a plateau, is dropped. Each peak becomes Grasp(x=col, y=row, angle, width=width_px,
+   length=width_px / 2, quality=q).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from jaxgrasp.grasp import NUM_ANGLE_CLASSES, WIDTH_SCALE, Grasp, class_to_angle
+
+Q_SIGMA = 2.0
+ANGLE_SIGMA = 2.0
+WIDTH_SIGMA = 1.0
+
+
+def _plane(a, name: str) -> np.ndarray:
+    """(H, W) float64 from an (H, W) or (H, W, 1) numpy or JAX array."""
+    m = np.asarray(a, dtype=np.float64)
+    if m.ndim == 3 and m.shape[-1] == 1:
+        m = m[..., 0]
+    if m.ndim != 2:
+        raise ValueError(f"map '{name}': expected shape (H, W) or (H, W, 1) for one image, got {m.shape}")
+    return m
+
+
+def _gaussian(m: np.ndarray, sigma: float) -> np.ndarray:
+    return ndimage.gaussian_filter(m, sigma, mode="nearest", truncate=4.0)
+
+
+def smooth_maps(quality, cos, sin, width, width_scale: float = WIDTH_SCALE):
+    """GG-CNN's post-processing of raw maps -> (q, angle in radians, opening width in pixels), float64 (H, W)."""
+    q, c, s, w = (_plane(m, n) for m, n in ((quality, "quality"), (cos, "cos"), (sin, "sin"), (width, "width")))
+    if not (q.shape == c.shape == s.shape == w.shape):
+        raise ValueError(f"maps differ in shape: quality {q.shape}, cos {c.shape}, sin {s.shape}, width {w.shape}")
+    angle = np.arctan2(s, c) / 2.0
+    return _gaussian(q, Q_SIGMA), _gaussian(angle, ANGLE_SIGMA), _gaussian(w * width_scale, WIDTH_SIGMA)
+
+
+def peak_positions(q, max_grasps: int = 1, min_distance: int = 20, threshold: float = 0.2,
+                   exclude_border: bool = True) -> np.ndarray:
+    """(K, 2) int (row, col) of up to max_grasps local maxima of q, best first (see the module docstring)."""
+    q = _plane(q, "quality")
+    d = int(min_distance)
+    if d < 0:
+        raise ValueError(f"min_distance must be >= 0, got {min_distance}")
+    # mode='nearest' makes the window maximum that of the window clipped to the image.
+    peak = (q == ndimage.maximum_filter(q, size=2 * d + 1, mode="nearest")) & (q > threshold)
+    if exclude_border and d > 0:
+        peak[:d] = peak[-d:] = False
+        peak[:, :d] = peak[:, -d:] = False
+    rows, cols = np.nonzero(peak)
+    order = np.lexsort((cols, rows, -q[rows, cols]))
+    kept: list[tuple[int, int]] = []
+    for r, c in zip(rows[order], cols[order]):
+        if len(kept) >= max_grasps:
+            break
+        if all(max(abs(r - kr), abs(c - kc)) > d for kr, kc in kept):
+            kept.append((int(r), int(c)))
+    return np.array(kept, dtype=np.int64).reshape(-1, 2)
+
+
+def decode_grasps(q, angle, width_px, max_grasps: int = 1, min_distance: int = 20, threshold: float = 0.2,
+                  exclude_border: bool = True) -> list[Grasp]:
+    """Grasps at the local maxima of the smoothed quality map, sorted by quality (best first)."""
+    q, angle, width_px = _plane(q, "quality"), _plane(angle, "angle"), _plane(width_px, "width")
+    if not (q.shape == angle.shape == width_px.shape):
+        raise ValueError(f"maps differ in shape: quality {q.shape}, angle {angle.shape}, width {width_px.shape}")
+    grasps = []
+    for r, c in peak_positions(q, max_grasps, min_distance, threshold, exclude_border):
+        w = width_px[r, c]
+        grasps.append(Grasp(x=c, y=r, angle=angle[r, c], width=w, length=w / 2, quality=q[r, c]))
+    return grasps
+
+
+def decode_maps(maps: dict, max_grasps: int = 1, min_distance: int = 20, threshold: float = 0.2,
+                width_scale: float = WIDTH_SCALE, exclude_border: bool = True) -> list[Grasp]:
+    """Grasps of one image's maps, keyed like render_grasp_maps ('quality', 'cos', 'sin', 'width').
+
+    With 'angle_logits' (H, W, 19) in place of cos/sin, the angle at each pixel is the centre of the
+    best non-background class (argmax over classes 1..18; ties -> lowest class), not smoothed: a blurred
+    class angle would fall between classes and blur across the +-90 degree wrap. Quality and width are
+    smoothed as in `smooth_maps`.
+    """
+    for key in ("quality", "width"):
+        if key not in maps:
+            raise KeyError(f"decode_maps: maps lack '{key}' (have {sorted(maps)})")
+    if "angle_logits" in maps:
+        logits = np.asarray(maps["angle_logits"], dtype=np.float64)
+        if logits.ndim != 3 or logits.shape[-1] != NUM_ANGLE_CLASSES:
+            raise ValueError(
+                f"map 'angle_logits': expected shape (H, W, {NUM_ANGLE_CLASSES}) for one image, got {logits.shape}"
+            )
+        q = _gaussian(_plane(maps["quality"], "quality"), Q_SIGMA)
+        width_px = _gaussian(_plane(maps["width"], "width") * width_scale, WIDTH_SIGMA)
+        angle = class_to_angle(np.argmax(logits[..., 1:], axis=-1) + 1)
+    elif "cos" in maps and "sin" in maps:
+        q, angle, width_px = smooth_maps(maps["quality"], maps["cos"], maps["sin"], maps["width"], width_scale)
+    else:
+        raise KeyError(f"decode_maps: maps need 'cos' and 'sin' or 'angle_logits' (have {sorted(maps)})")
+    return decode_grasps(q, angle, width_px, max_grasps, min_distance, threshold, exclude_border)

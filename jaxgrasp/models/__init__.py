@@ -1,0 +1,20 @@
+"""Grasp networks in Flax linen: registry, layers, param counts and losses (never imports torch).
+
+    model = jaxgrasp.models.build('cbam-squeezenet', in_channels=1)
+    variables = jaxgrasp.models.init_variables(model, jax.random.key(0), input_size=(300, 300))
+    maps = model.apply(variables, x, train=False)          # dict of (B,H,W,1) maps
+    maps, updates = model.apply(variables, x, train=True, mutable=['batch_stats'])
+    spec = jaxgrasp.models.describe(model)                 # {'name', 'options'}: build(**spec) rebuilds it
+"""
+
+from jaxgrasp.models.layers import ASPP, CBAM, ConvBN, Fire, nearest_indices, upsample_nearest
+from jaxgrasp.models.params import ParamRow, ParamTable, count_params, module_calls, param_table
+from jaxgrasp.models.registry import (NETWORKS, abstract_variables, build, build_from_spec, describe,
+                                      init_variables, network_config, random_variables)
+from jaxgrasp.models.squeezenet import NUM_ANGLE_CLASSES, GraspSqueezeNet, output_names
+
+__all__ = [
+    "ASPP", "CBAM", "ConvBN", "Fire", "GraspSqueezeNet", "NETWORKS", "NUM_ANGLE_CLASSES", "ParamRow", "ParamTable",
+    "abstract_variables", "build", "build_from_spec", "count_params", "describe", "init_variables", "module_calls",
+    "nearest_indices", "network_config", "output_names", "param_table", "random_variables", "upsample_nearest",
+]

@@ -1,0 +1,153 @@
+"""Building blocks of the grasp networks: conv-BN-ReLU, Fire, CBAM, ASPP and torch's nearest upsample.
+
+Every block is NHWC and names its children so that the parameter tree reads like the authors' torch
+state_dict: a conv-BN(-ReLU) unit holds ``conv`` and ``bn`` (torch ``Sequential`` index 0 and 1), a Fire holds
+``squeeze``, ``expand_1x1`` and ``expand_3x3``. BatchNorm follows torch's defaults (eps 1e-5, running averages
+updated with weight 0.1 on the new batch, i.e. flax ``momentum=0.9``). The blocks own no I/O and no torch.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+BN_MOMENTUM = 0.9  # flax keeps 0.9 of the old running average: torch's momentum 0.1
+BN_EPSILON = 1e-5
+
+
+def batch_norm(train: bool, name: str = "bn") -> nn.BatchNorm:
+    """A BatchNorm with torch's BatchNorm2d defaults; batch statistics when ``train``."""
+    return nn.BatchNorm(use_running_average=not train, momentum=BN_MOMENTUM, epsilon=BN_EPSILON, name=name)
+
+
+def conv(features: int, kernel: int, *, use_bias: bool = True, dilation: int = 1, name: str | None = None) -> nn.Conv:
+    """A stride-1 conv with torch-style symmetric padding ``dilation * (kernel // 2)`` (size preserving)."""
+    pad = dilation * (kernel // 2)
+    return nn.Conv(features, (kernel, kernel), padding=((pad, pad), (pad, pad)), kernel_dilation=(dilation, dilation),
+                   use_bias=use_bias, name=name)
+
+
+class ConvBN(nn.Module):
+    """conv -> BatchNorm -> ReLU; children ``conv`` and ``bn`` mirror torch ``Sequential(conv, bn, relu)``."""
+
+    features: int
+    kernel: int = 1
+    use_bias: bool = True
+    dilation: int = 1
+    relu: bool = True
+
+    @nn.compact
+    def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
+        x = conv(self.features, self.kernel, use_bias=self.use_bias, dilation=self.dilation, name="conv")(x)
+        x = batch_norm(train)(x)
+        return nn.relu(x) if self.relu else x
+
+
+class Fire(nn.Module):
+    """SqueezeNet Fire module of the authors' net: squeeze 1x1 to ``squeeze``, then 1x1 and 3x3 expands of
+    ``features // 2`` channels each, concatenated 1x1 first. Every conv has a bias and a BN."""
+
+    features: int
+    squeeze: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
+        if self.features % 2:
+            raise ValueError(f"Fire features must be even (two expands of half each), got {self.features}")
+        s = ConvBN(self.squeeze, 1, name="squeeze")(x, train)
+        e1 = ConvBN(self.features // 2, 1, name="expand_1x1")(s, train)
+        e3 = ConvBN(self.features // 2, 3, name="expand_3x3")(s, train)
+        return jnp.concatenate([e1, e3], axis=-1)
+
+
+def max_pool_2x2(x: jax.Array) -> jax.Array:
+    """torch ``MaxPool2d(2, 2)``: floor mode, an odd last row/column is dropped."""
+    return nn.max_pool(x, (2, 2), strides=(2, 2), padding="VALID")
+
+
+class ChannelAttention(nn.Module):
+    """CBAM channel attention: a shared bias-free MLP (1x1 convs C -> max(C // r, 1) -> C, ReLU between) on the
+    global average- and max-pooled features, summed, sigmoid. ``fc1``/``fc2`` are called once per pooling, so
+    torchsummary (and ``param_table`` per call) counts them twice."""
+
+    reduction: int = 16
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        channels = x.shape[-1]
+        hidden = max(channels // self.reduction, 1)
+        fc1 = nn.Conv(hidden, (1, 1), use_bias=False, name="fc1")
+        fc2 = nn.Conv(channels, (1, 1), use_bias=False, name="fc2")
+        avg = jnp.mean(x, axis=(1, 2), keepdims=True)
+        mx = jnp.max(x, axis=(1, 2), keepdims=True)
+        return nn.sigmoid(fc2(nn.relu(fc1(avg))) + fc2(nn.relu(fc1(mx))))
+
+
+class SpatialAttention(nn.Module):
+    """CBAM spatial attention: [channel mean, channel max] -> bias-free 7x7 conv (padding 3) -> sigmoid."""
+
+    kernel: int = 7
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        pooled = jnp.concatenate([jnp.mean(x, axis=-1, keepdims=True), jnp.max(x, axis=-1, keepdims=True)], axis=-1)
+        return nn.sigmoid(conv(1, self.kernel, use_bias=False, name="conv")(pooled))
+
+
+class CBAM(nn.Module):
+    """Convolutional Block Attention Module (Woo et al. 2018): y = s(c(x) * x) * (c(x) * x)."""
+
+    reduction: int = 16
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        x = ChannelAttention(self.reduction, name="channel")(x) * x
+        return SpatialAttention(name="spatial")(x) * x
+
+
+class ASPP(nn.Module):
+    """Atrous Spatial Pyramid Pooling, DeepLab v3 layout (as torchvision's ``ASPP``, without its dropout).
+
+    Branches ``branch_1x1``, ``atrous_0``..``atrous_{N-1}`` (3x3, dilation = each rate; torch's ModuleList
+    ``atrous.0``..) and ``pooling`` (global
+    average -> 1x1 conv, broadcast back), each conv + BN + ReLU with ``channels`` outputs; concatenated in
+    that order and projected by ``project`` (1x1 conv + BN + ReLU) to ``features``. Convs have no bias since
+    a BN follows (as in DeepLab v3 / torchvision). The pooling branch's BN sees one value per channel and
+    image: flax accepts batch 1 in training (the branch then outputs its BN bias), torch's BatchNorm2d raises.
+    """
+
+    features: int
+    channels: int
+    rates: Sequence[int] = (6, 12, 18)
+
+    @nn.compact
+    def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
+        outs = [ConvBN(self.channels, 1, use_bias=False, name="branch_1x1")(x, train)]
+        for i, rate in enumerate(self.rates):
+            outs.append(ConvBN(self.channels, 3, use_bias=False, dilation=int(rate), name=f"atrous_{i}")(x, train))
+        pooled = ConvBN(self.channels, 1, use_bias=False, name="pooling")(
+            jnp.mean(x, axis=(1, 2), keepdims=True), train)
+        outs.append(jnp.broadcast_to(pooled, x.shape[:3] + (self.channels,)))
+        return ConvBN(self.features, 1, use_bias=False, name="project")(jnp.concatenate(outs, axis=-1), train)
+
+
+def nearest_indices(in_size: int, out_size: int) -> np.ndarray:
+    """Source indices of torch's ``nn.Upsample(size=out, mode='nearest')`` along one axis.
+
+    torch computes ``min(floor(float32(dst) * float32(in / out)), in - 1)`` in single precision, which is not
+    the exact ``dst * in // out`` (2 -> 82 differs at dst 41) and not ``jax.image.resize``'s half-pixel rule.
+    """
+    scale = np.float32(in_size) / np.float32(out_size)
+    src = np.floor(np.arange(out_size, dtype=np.float32) * scale).astype(np.int64)
+    return np.minimum(src, in_size - 1).astype(np.int32)
+
+
+def upsample_nearest(x: jax.Array, size: tuple[int, int]) -> jax.Array:
+    """Nearest upsample of NHWC ``x`` to ``size`` = (H, W) with torch's index rule, as two static gathers."""
+    rows = nearest_indices(x.shape[1], size[0])
+    cols = nearest_indices(x.shape[2], size[1])
+    return jnp.take(jnp.take(x, rows, axis=1), cols, axis=2)

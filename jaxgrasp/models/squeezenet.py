@@ -1,0 +1,115 @@
+"""The paper's grasp networks: the authors' SqueezeNet, optionally with CBAM and ASPP, and its output heads.
+
+One linen module, ``GraspSqueezeNet``, whose dataclass fields are the whole configuration (the registry in
+``jaxgrasp.models.registry`` names the three presets). Layer for layer it is the authors' released torch net
+(``stem``, ``fire2``..``fire9``, ``conv10``, heads), so their state_dict converts one key to one leaf:
+
+    stem: conv3x3(in->48)+BN+ReLU [cbam1] maxpool2
+    fire2(48->64)  fire3(64)+fire2  fire4(->128)  maxpool2
+    fire5(128)+fire4  fire6(->192)  fire7(192)+fire6  fire8(->256)  maxpool2
+    fire9(256) [cbam2]  conv10 1x1 256->4 (no activation) [aspp 4->4]
+    nearest upsample to the input size (torch's index rule)  ->  1x1 heads 4->1
+
+The authors' state_dict holds nothing beyond these. Its module metadata also lists parameter-free modules:
+``stem.2`` (ReLU), ``stem.3`` (max-pool), ``avg``, ``maxpool`` (shared by both pools) and ``upsample``. ``avg``
+(an adaptive average pool in the classification SqueezeNet this code descends from) cannot be in the grasp
+forward: it would make every map constant, while their weights give a sharp quality peak on the object.
+No module follows ``conv10``; without a ReLU there the released weights give near-target backgrounds on the
+Cornell samples (quality ~0.005, width ~0.002), with one their width map goes negative (~-0.013), so the
+mirror applies none.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+
+from jaxgrasp.grasp import NUM_ANGLE_CLASSES  # the paper's 18 ten-degree bins + background (19)
+from jaxgrasp.models.layers import ASPP, CBAM, ConvBN, Fire, max_pool_2x2, upsample_nearest
+
+HEADS = ("regression", "classification")
+ASPP_PLACEMENTS = ("conv10", "fire9")
+CONV10_FEATURES = 4
+
+# (name, features, squeeze, residual from the previous fire) in the authors' order.
+FIRES = (
+    ("fire2", 64, 8, False), ("fire3", 64, 8, True), ("fire4", 128, 32, False),
+    ("fire5", 128, 32, True), ("fire6", 192, 24, False), ("fire7", 192, 24, True), ("fire8", 256, 32, False),
+    ("fire9", 256, 32, False),
+)
+POOL_AFTER = ("fire4", "fire8")
+
+
+def output_names(head: str) -> tuple[str, ...]:
+    """Keys of the dict the network returns, in the order of the torch mirror's output tuple."""
+    return ("quality", "cos", "sin", "width") if head == "regression" else ("quality", "angle_logits", "width")
+
+
+def default_aspp_channels(placement: str) -> int:
+    """Branch width when none is given: 4 on conv10's 4 channels (592 parameters), 8 on fire9's 256 channels
+    (59,640 parameters; three dilated 3x3 convs from 256 channels cost 9 * 256 per output channel each)."""
+    return CONV10_FEATURES if placement == "conv10" else 8
+
+
+class GraspSqueezeNet(nn.Module):
+    """GG-CNN-style pixel-wise grasp network on the authors' SqueezeNet backbone (NHWC in, dict of maps out).
+
+    ``head='regression'`` returns (B,H,W,1) maps quality, cos, sin, width; ``head='classification'`` returns
+    quality, width and (B,H,W,19) ``angle_logits`` (class 0 background, 1..18 angle bins) from a 1x1 conv
+    ``angle_output`` in place of ``cos_output``/``sin_output``. ``aspp_placement='conv10'`` puts the ASPP on
+    conv10's output (4 -> 4); ``'fire9'`` puts it on fire9's 256 channels projecting to 4, replacing conv10.
+    """
+
+    in_channels: int = 1
+    head: str = "regression"
+    cbam: bool = False
+    cbam_reduction: int = 16
+    aspp: bool = False
+    aspp_rates: Sequence[int] = (6, 12, 18)
+    aspp_placement: str = "conv10"
+    aspp_channels: int | None = None
+
+    def _check(self, x: jax.Array) -> None:
+        if self.head not in HEADS:
+            raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
+        if self.aspp_placement not in ASPP_PLACEMENTS:
+            raise ValueError(f"aspp_placement must be one of {ASPP_PLACEMENTS}, got {self.aspp_placement!r}")
+        if x.ndim != 4 or x.shape[-1] != self.in_channels:
+            raise ValueError(f"input must be NHWC with {self.in_channels} channel(s) (in_channels), got shape "
+                             f"{tuple(x.shape)}")
+        if min(x.shape[1:3]) < 8:
+            raise ValueError(f"input must be at least 8x8 (three 2x2 poolings), got {tuple(x.shape[1:3])}")
+
+    @nn.compact
+    def __call__(self, x: jax.Array, train: bool = False) -> dict[str, jax.Array]:
+        self._check(x)
+        h = ConvBN(48, 3, name="stem")(x, train)
+        if self.cbam:
+            h = CBAM(self.cbam_reduction, name="cbam1")(h)
+        h = max_pool_2x2(h)
+        for name, features, squeeze, residual in FIRES:
+            out = Fire(features, squeeze, name=name)(h, train)
+            h = out + h if residual else out
+            if name in POOL_AFTER:
+                h = max_pool_2x2(h)
+        if self.cbam:
+            h = CBAM(self.cbam_reduction, name="cbam2")(h)
+        channels = self.aspp_channels or default_aspp_channels(self.aspp_placement)
+        if self.aspp and self.aspp_placement == "fire9":
+            h = ASPP(CONV10_FEATURES, channels, tuple(self.aspp_rates), name="aspp")(h, train)
+        else:
+            h = nn.Conv(CONV10_FEATURES, (1, 1), name="conv10")(h)
+            if self.aspp:
+                h = ASPP(CONV10_FEATURES, channels, tuple(self.aspp_rates), name="aspp")(h, train)
+        h = upsample_nearest(h, x.shape[1:3])
+        quality = nn.Conv(1, (1, 1), name="pos_output")(h)
+        if self.head == "classification":
+            logits = nn.Conv(NUM_ANGLE_CLASSES, (1, 1), name="angle_output")(h)
+            width = nn.Conv(1, (1, 1), name="width_output")(h)
+            return {"quality": quality, "angle_logits": logits, "width": width}
+        cos = nn.Conv(1, (1, 1), name="cos_output")(h)
+        sin = nn.Conv(1, (1, 1), name="sin_output")(h)
+        width = nn.Conv(1, (1, 1), name="width_output")(h)
+        return {"quality": quality, "cos": cos, "sin": sin, "width": width}

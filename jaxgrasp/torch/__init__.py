@@ -1,0 +1,22 @@
+"""PyTorch side of jaxgrasp: mirrors of the networks and jax <-> torch conversion (needs the torch extra).
+
+Only this subpackage imports torch; ``import jaxgrasp.models`` never does.
+
+    net = jaxgrasp.torch.build_torch('squeezenet')             # the authors' module names
+    net.load_state_dict(torch.load(path, weights_only=True))   # their published weights, strict
+    variables = jaxgrasp.torch.torch_to_jax(net.state_dict(), 'squeezenet')
+    state_dict = jaxgrasp.torch.jax_to_torch(variables, model)
+"""
+
+try:
+    import torch as _torch  # absolute: the top-level torch, not this package
+except ImportError as exc:  # pragma: no cover - depends on the environment
+    raise ImportError("jaxgrasp.torch needs PyTorch, which is not installed: pip install 'jaxgrasp[torch]'") from exc
+
+from jaxgrasp.torch.convert import ConversionError, jax_to_torch, key_map, load_state_dict_file, torch_to_jax
+from jaxgrasp.torch.networks import GraspSqueezeNetTorch, GraspSqueezeNetTorchClass, build_torch, mirror, run_torch
+
+__all__ = [
+    "ConversionError", "GraspSqueezeNetTorch", "GraspSqueezeNetTorchClass", "build_torch", "jax_to_torch", "key_map",
+    "load_state_dict_file", "mirror", "run_torch", "torch_to_jax",
+]

@@ -1,0 +1,128 @@
+"""Run configuration: one frozen dataclass, one command-line flag per field.
+
+`train.pretrain` and `train.finetune` build a `TrainConfig` from their flags (each field's `help` is its
+`--help` text) and hand it to the one training loop; they differ only in defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import pathlib
+import typing
+from dataclasses import dataclass, field
+
+
+def _f(default, help: str, **kw):
+    return field(default=default, metadata={"help": help, **kw})
+
+
+DEFAULT_CACHE = pathlib.Path(os.environ.get("JAXGRASP_CACHE", pathlib.Path.home() / ".cache" / "jaxgrasp"))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    # data
+    dataset: str = _f("synthetic", "data set format: synthetic (generated once into --cache-dir), cornell, "
+                                   "jacquard or cornell-crops")
+    dataset_path: str | None = _f(None, "root folder of the data set (not needed for synthetic)")
+    synthetic_count: int = _f(300, "scenes to generate when --dataset synthetic")
+    synthetic_multi: bool = _f(False, "generate multi-object scenes when --dataset synthetic")
+    synthetic_seed: int = _f(0, "seed of the generated data set (fixed, like a real data set, across --seed)")
+    cache_dir: str = _f(str(DEFAULT_CACHE), "where generated data sets are cached (env JAXGRASP_CACHE)")
+    use_depth: bool = _f(True, "feed the depth channel")
+    use_rgb: bool = _f(False, "feed the RGB channels")
+    input_size: int = _f(128, "side in pixels of the network input")
+    crop_size: int = _f(300, "side of the square crop taken from the camera frame, resized to --input-size")
+    crop: str = _f("centre", "evaluation crop: centre (default) or label-centre (GG-CNN's; leaks label position)")
+    split: float = _f(0.8, "fraction of samples for training; the rest is validation")
+    split_kind: str = _f("image", "image-wise or object-wise split (image|object)")
+    ds_rotate: float = _f(0.0, "shift the start of the split by this fraction of the data set (GG-CNN's "
+                               "--ds-rotate, for cross-validation folds)")
+    split_file: str | None = _f(None, "JSON split to use (written by an earlier run); default: make one and save it")
+    rotate: str = _f("random", "training rotation augmentation: none, random or 90 (multiples of 90 degrees)")
+    max_rotation_deg: float = _f(180.0, "largest random rotation, degrees")
+    zoom: float = _f(0.8, "smallest random zoom factor (1.0 disables zoom)")
+    flip: bool = _f(True, "random horizontal and vertical flips")
+    num_workers: int = _f(0, "grain worker processes (0: load in the main process)")
+    # model and optimisation
+    network: str = _f("cbam-aspp-squeezenet", "squeezenet, cbam-squeezenet or cbam-aspp-squeezenet")
+    head: str = _f("regression", "regression (cos/sin 2θ maps) or classification (19 angle classes)")
+    loss: str = _f("mse", "mse (the authors') or smooth_l1 (GR-ConvNet's)")
+    batch_size: int = _f(8, "global batch size (split over the devices)")
+    epochs: int = _f(20, "epochs to train")
+    batches_per_epoch: int = _f(100, "training batches per epoch")
+    val_batches: int = _f(50, "validation batches per epoch at most")
+    lr: float = _f(2e-3, "peak learning rate (Adam)")
+    lr_schedule: str = _f("cosine", "constant or cosine (warm-up then cosine decay to 1% of --lr)")
+    warmup_steps: int = _f(50, "linear warm-up steps for the cosine schedule")
+    weight_decay: float = _f(0.0, "decoupled weight decay (AdamW) when > 0")
+    top_k: int = _f(5, "k of the top-k accuracy")
+    seed: int = _f(0, "seed for initialisation, split and augmentation")
+    num_devices: int | None = _f(None, "devices in the data-parallel mesh (default: all)")
+    # output
+    outdir: str = _f("checkpoints", "where checkpoints go")
+    ckpt_name: str = _f("cornell.ckpt", "checkpoint directory name under --outdir")
+    logdir: str | None = _f(None, "metrics, TensorBoard events and curves (default: <outdir>/<ckpt-name>.logs)")
+    keep_best: int = _f(3, "checkpoints kept by validation accuracy (the latest is always kept)")
+    resume: bool = _f(False, "continue the run found in <outdir>/<ckpt-name>")
+    max_bad_fraction: float = _f(0.1, "stop when more than this fraction of samples fails to load")
+    progress: bool = _f(True, "show a progress bar")
+
+    @property
+    def in_channels(self) -> int:
+        return int(self.use_depth) + 3 * int(self.use_rgb)
+
+    @property
+    def ckpt_dir(self) -> pathlib.Path:
+        return pathlib.Path(self.outdir).absolute() / self.ckpt_name
+
+    @property
+    def log_dir(self) -> pathlib.Path:
+        return pathlib.Path(self.logdir).absolute() if self.logdir else self.ckpt_dir.with_suffix(".logs")
+
+    def validate(self) -> "TrainConfig":
+        if self.in_channels == 0:
+            raise ValueError("--use-depth and --use-rgb are both off: the network needs an input channel")
+        if not 0.0 < self.split < 1.0:
+            raise ValueError(f"--split must be in (0, 1), got {self.split}")
+        if self.dataset != "synthetic" and not self.dataset_path:
+            raise ValueError(f"--dataset {self.dataset} needs --dataset-path")
+        if self.crop not in ("centre", "label-centre"):
+            raise ValueError(f"--crop must be centre or label-centre, got {self.crop!r}")
+        return self
+
+
+def _is_bool(tp) -> bool:
+    return tp is bool or tp == "bool"
+
+
+def add_flags(parser: argparse.ArgumentParser, cls=TrainConfig, defaults: dict | None = None) -> None:
+    """One `--kebab-case` flag per field; booleans get `--x/--no-x`."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        default = (defaults or {}).get(f.name, f.default)
+        help_text = (f.metadata.get("help", "") + f" (default: {default})").replace("%", "%%")
+        tp = hints[f.name]
+        if _is_bool(tp):
+            parser.add_argument(flag, default=default, action=argparse.BooleanOptionalAction, help=help_text)
+        elif f.metadata.get("nargs"):
+            parser.add_argument(flag, default=default, nargs=f.metadata["nargs"], help=help_text)
+        else:
+            base = next((t for t in typing.get_args(tp) if t is not type(None)), tp)
+            conv = base if base in (int, float, str) else str
+            parser.add_argument(flag, default=default, type=_none_or(conv), help=help_text)
+
+
+def _none_or(conv):
+    def parse(text: str):
+        return None if text.lower() == "none" else conv(text)
+    parse.__name__ = conv.__name__
+    return parse
+
+
+def from_args(args: argparse.Namespace, cls=TrainConfig) -> TrainConfig:
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)}
+    return cls(**values).validate()

@@ -1,0 +1,70 @@
+"""The training state as one pytree, and the mesh it lives on.
+
+Everything a step reads or writes is in `TrainState`, so `train_step` is a pure function of
+(state, batch) and a checkpoint is this tree saved whole.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.struct
+import jax
+import numpy as np
+import optax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+DATA_AXIS = "data"
+
+
+@flax.struct.dataclass
+class TrainState:
+    params: Any
+    batch_stats: Any
+    opt_state: Any
+    step: jax.Array
+    epoch: jax.Array
+    rng: jax.Array
+
+    @property
+    def variables(self) -> dict:
+        return {"params": self.params, "batch_stats": self.batch_stats}
+
+    def train_items(self) -> dict:
+        """What a checkpoint needs beyond the variables to resume training exactly."""
+        return {"opt_state": self.opt_state, "step": self.step, "epoch": self.epoch,
+                "rng": jax.random.key_data(self.rng)}
+
+    def with_train_items(self, items: dict) -> "TrainState":
+        return self.replace(opt_state=items["opt_state"], step=items["step"], epoch=items["epoch"],
+                            rng=jax.random.wrap_key_data(items["rng"]))
+
+
+def create_state(variables: dict, tx: optax.GradientTransformation, seed: int) -> TrainState:
+    params = variables["params"]
+    return TrainState(
+        params=params,
+        batch_stats=variables.get("batch_stats", {}),
+        opt_state=tx.init(params),
+        step=jax.numpy.zeros((), jax.numpy.int32),
+        epoch=jax.numpy.zeros((), jax.numpy.int32),
+        rng=jax.random.key(seed),
+    )
+
+
+def make_mesh(num_devices: int | None = None) -> Mesh:
+    """A 1-D mesh over the first `num_devices` local devices (all by default), axis name `data`."""
+    devices = jax.devices()
+    if num_devices is not None:
+        if num_devices > len(devices):
+            raise ValueError(f"asked for {num_devices} devices, {len(devices)} available: {devices}")
+        devices = devices[:num_devices]
+    return Mesh(np.asarray(devices), (DATA_AXIS,))
+
+
+def replicated(mesh: Mesh) -> NamedSharding:
+    return NamedSharding(mesh, PartitionSpec())
+
+
+def batch_sharded(mesh: Mesh) -> NamedSharding:
+    return NamedSharding(mesh, PartitionSpec(DATA_AXIS))

@@ -1,0 +1,78 @@
+"""The pure, jit-compiled train and eval steps, data parallel over a `data` mesh axis.
+
+Batches are sharded over the mesh's `data` axis and the state is replicated, so the same code runs on one
+CPU, several host devices (`--xla_force_host_platform_device_count`) or several GPUs. BatchNorm statistics
+are computed over the global batch (XLA inserts the cross-device reductions), so the multi-device step
+equals the single-device one up to float reassociation.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import flax.linen as nn
+import jax
+import numpy as np
+import optax
+from jax.sharding import Mesh
+
+from jaxgrasp.models.losses import grasp_loss
+from jaxgrasp.training.state import TrainState, batch_sharded, replicated
+
+TARGET_KEYS = ("quality", "cos", "sin", "width", "angle_class")
+STEP_KEYS = ("image",) + TARGET_KEYS
+
+
+def _targets(batch: dict) -> dict:
+    return {k: batch[k] for k in TARGET_KEYS if k in batch}
+
+
+def make_train_step(model: nn.Module, tx: optax.GradientTransformation, mesh: Mesh, *,
+                    loss_kind: str = "mse") -> Callable[[TrainState, dict], tuple[TrainState, dict]]:
+    """`train_step(state, batch) -> (state, metrics)`, jitted with the state buffers donated."""
+
+    def train_step(state: TrainState, batch: dict) -> tuple[TrainState, dict]:
+        def loss_fn(params):
+            outputs, updates = model.apply({"params": params, "batch_stats": state.batch_stats},
+                                           batch["image"], train=True, mutable=["batch_stats"])
+            total, terms = grasp_loss(outputs, _targets(batch), kind=loss_kind)
+            return total, (terms, updates["batch_stats"])
+
+        (loss, (terms, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        new_state = state.replace(params=params, batch_stats=batch_stats, opt_state=opt_state,
+                                  step=state.step + 1, rng=jax.random.fold_in(state.rng, state.step))
+        metrics = {"loss": loss, **{f"loss_{k}": v for k, v in terms.items()},
+                   "grad_norm": optax.tree.norm(grads)}
+        return new_state, metrics
+
+    rep, data = replicated(mesh), batch_sharded(mesh)
+    return jax.jit(train_step, in_shardings=(rep, data), out_shardings=(rep, rep), donate_argnums=0)
+
+
+def make_eval_step(model: nn.Module, mesh: Mesh, *, loss_kind: str = "mse") -> Callable[[dict, dict], tuple[dict, dict]]:
+    """`eval_step(variables, batch) -> (maps, losses)`: the inference forward plus the same loss terms."""
+
+    def eval_step(variables: dict, batch: dict):
+        outputs = model.apply(variables, batch["image"], train=False)
+        total, terms = grasp_loss(outputs, _targets(batch), kind=loss_kind)
+        maps = {k: (v[..., 0] if v.shape[-1] == 1 else v) for k, v in outputs.items()}
+        return maps, {"loss": total, **{f"loss_{k}": v for k, v in terms.items()}}
+
+    rep, data = replicated(mesh), batch_sharded(mesh)
+    return jax.jit(eval_step, in_shardings=(rep, data), out_shardings=(data, rep))
+
+
+def put_batch(batch: dict, mesh: Mesh, keys=STEP_KEYS) -> dict:
+    """Send the array fields a step reads to the devices, split along the batch axis.
+
+    `batch` is this process's share of the global batch (all of it on one host), so the same call serves a
+    multi-host run once each process loads its own shard.
+    """
+    sharding = batch_sharded(mesh)
+    return {k: jax.make_array_from_process_local_data(sharding, np.asarray(batch[k])) for k in keys if k in batch}
+
+
+def put_replicated(tree, mesh: Mesh):
+    return jax.device_put(tree, replicated(mesh))

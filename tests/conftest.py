@@ -1,0 +1,39 @@
+"""Shared fixtures: where the real samples live, and a skip when they are absent."""
+
+import os
+import pathlib
+
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+SHARED = pathlib.Path(os.environ.get("JAXGRASP_SHARED", REPO.parent / "shared"))
+REAL = SHARED / "data" / "real"
+WEIGHTS = SHARED / "weights" / "squeezenet_cornell_epoch_44_iou_0.81_statedict.pt"
+
+
+@pytest.fixture(scope="session")
+def real_data() -> pathlib.Path:
+    """Folder of real Cornell/Jacquard/crop samples; skips the test when ../shared is absent."""
+    if not REAL.is_dir():
+        pytest.skip(f"real samples not found at {REAL} (set JAXGRASP_SHARED or clone beside shared/)")
+    return REAL
+
+
+@pytest.fixture(scope="session")
+def authors_weights() -> pathlib.Path:
+    """The authors' published SqueezeNet state_dict; skips when absent."""
+    if not WEIGHTS.is_file():
+        pytest.skip(f"authors' weights not found at {WEIGHTS}")
+    return WEIGHTS
+
+
+def pytest_configure(config):
+    """Share compiled XLA programs between the many tiny runs of one session (they compile the same nets)."""
+    import tempfile
+
+    import jax
+
+    cache = os.environ.get("JAXGRASP_TEST_XLA_CACHE") or tempfile.mkdtemp(prefix="jaxgrasp-xla-")
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

@@ -1,0 +1,121 @@
+"""Host reference decoding: smoothing, peak finding, and maps -> grasps round trips."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from jaxgrasp.decode import decode_grasps, decode_maps, peak_positions, smooth_maps
+from jaxgrasp.grasp import NUM_ANGLE_CLASSES, WIDTH_SCALE, Grasp, grasp_correct, render_grasp_maps
+
+
+def angle_close(a, b, tol):
+    return abs((a - b + math.pi / 2) % math.pi - math.pi / 2) <= tol
+
+
+@pytest.mark.parametrize("deg", [0, 25, -60, 88, -89])
+def test_rendered_grasp_decodes_back(deg):
+    truth = Grasp(47, 45, math.radians(deg), 60, 30)
+    maps = render_grasp_maps(truth.to_rectangle()[None], (96, 96))
+    (g,) = decode_maps(maps)
+    assert grasp_correct(g, truth.to_rectangle()[None])
+    # The smoothed quality is flat (1 up to rounding) over the shrunk rectangle's interior: the peak is there.
+    assert maps["quality"][int(g.y), int(g.x)] == 1
+    assert angle_close(g.angle, truth.angle, 0.05)
+    assert g.width == pytest.approx(60, abs=1.0) and g.length == pytest.approx(g.width / 2)
+    assert 0.2 < g.quality <= 1
+
+    # With a peaked quality map the centre comes back exactly.
+    rows, cols = np.mgrid[:96, :96]
+    bump = np.exp(-((cols - 47) ** 2 + (rows - 45) ** 2) / 50.0)
+    (g,) = decode_maps({**maps, "quality": bump})
+    assert (g.x, g.y) == (47, 45)
+    assert angle_close(g.angle, truth.angle, 0.02)
+    assert g.width == pytest.approx(60, abs=0.1)
+
+
+def test_trailing_channel_and_angle_logits():
+    truth = Grasp(40, 44, math.radians(-40), 45, 20)
+    maps = render_grasp_maps(truth.to_rectangle()[None], (88, 80))
+    with_channel = {k: v[..., None] for k, v in maps.items() if k != "angle_class"}
+    assert decode_maps(with_channel) == decode_maps(maps)
+
+    # Classification head: a one-hot of the target class, with a large background logit that must be ignored.
+    logits = np.eye(NUM_ANGLE_CLASSES)[maps["angle_class"]] * 5.0
+    logits[..., 0] = 100.0
+    cls_maps = {"quality": maps["quality"], "width": maps["width"][..., None], "angle_logits": logits}
+    (g,) = decode_maps(cls_maps)
+    assert g.angle == pytest.approx(math.radians(-40))  # class 6's centre, unsmoothed
+    assert maps["quality"][int(g.y), int(g.x)] == 1
+    assert grasp_correct(g, truth.to_rectangle()[None])
+
+
+def test_smooth_maps_matches_gg_cnn_recipe():
+    rng = np.random.default_rng(1)
+    q, c, s, w = rng.uniform(-1, 1, (4, 20, 24))
+    sq, sa, sw = smooth_maps(q, c, s, w, width_scale=100.0)
+    g = lambda m, sigma: ndimage.gaussian_filter(m, sigma, mode="nearest", truncate=4.0)  # noqa: E731
+    np.testing.assert_allclose(sq, g(q, 2.0))
+    np.testing.assert_allclose(sa, g(np.arctan2(s, c) / 2, 2.0))
+    np.testing.assert_allclose(sw, g(w * 100.0, 1.0))
+    const = np.full((10, 12), 0.3)
+    cq, ca, cw = smooth_maps(const, np.zeros_like(const), np.ones_like(const), const)
+    np.testing.assert_allclose(cq, 0.3)  # 'nearest' borders keep a constant map constant
+    np.testing.assert_allclose(ca, math.pi / 4)
+    np.testing.assert_allclose(cw, 0.3 * WIDTH_SCALE)
+
+
+def peaks_map():
+    q = np.zeros((100, 100))
+    q[30, 30], q[30, 40], q[70, 70], q[50, 80] = 0.9, 0.8, 0.5, 0.3
+    return q
+
+
+def test_top_k_with_min_distance():
+    q = peaks_map()
+    angle, width = np.full_like(q, 0.25), np.full_like(q, 40.0)
+    gs = decode_grasps(q, angle, width, max_grasps=5)
+    # (30, 40) lies within 20 px of the stronger (30, 30); (50, 80) is within 20 px of the right border.
+    assert [(g.y, g.x) for g in gs] == [(30, 30), (70, 70)]
+    assert [g.quality for g in gs] == [0.9, 0.5]
+    assert gs[0].angle == 0.25 and gs[0].width == 40 and gs[0].length == 20
+    assert [tuple(p) for p in peak_positions(q, 5, min_distance=5)] == [(30, 30), (30, 40), (70, 70), (50, 80)]
+    assert [tuple(p) for p in peak_positions(q, 2, min_distance=5)] == [(30, 30), (30, 40)]
+    assert len(decode_grasps(q, angle, width, max_grasps=1)) == 1
+
+
+def test_threshold_is_strict_and_border_excluded():
+    q = peaks_map()
+    assert [tuple(p) for p in peak_positions(q, 5, threshold=0.5)] == [(30, 30)]
+    assert [tuple(p) for p in peak_positions(q, 5, threshold=0.49)] == [(30, 30), (70, 70)]
+    assert peak_positions(q, 5, threshold=0.95).shape == (0, 2)
+    assert peak_positions(np.zeros((50, 50)), 3).shape == (0, 2)
+    edge = np.zeros((60, 60))
+    edge[5, 30] = 1.0
+    assert peak_positions(edge, 1).shape == (0, 2)
+    assert [tuple(p) for p in peak_positions(edge, 1, exclude_border=False)] == [(5, 30)]
+    assert [tuple(p) for p in peak_positions(edge, 1, min_distance=4)] == [(5, 30)]
+
+
+def test_ties_broken_by_row_then_column():
+    q = np.zeros((80, 80))
+    q[50, 25] = q[25, 50] = q[25, 25] = 0.7
+    assert [tuple(p) for p in peak_positions(q, 3, min_distance=10)] == [(25, 25), (25, 50), (50, 25)]
+    plateau = np.zeros((80, 80))
+    plateau[35:45, 30:40] = 0.6  # a flat top: one peak, its first pixel
+    assert [tuple(p) for p in peak_positions(plateau, 5, min_distance=10)] == [(35, 30)]
+
+
+def test_bad_inputs_name_the_map():
+    q = np.zeros((8, 8))
+    with pytest.raises(ValueError, match="'cos'"):
+        smooth_maps(q, np.zeros((2, 8, 8)), q, q)
+    with pytest.raises(ValueError, match="differ"):
+        smooth_maps(q, q, q, np.zeros((8, 9)))
+    with pytest.raises(KeyError, match="'width'"):
+        decode_maps({"quality": q, "cos": q, "sin": q})
+    with pytest.raises(KeyError, match="angle_logits"):
+        decode_maps({"quality": q, "width": q})
+    with pytest.raises(ValueError, match="angle_logits"):
+        decode_maps({"quality": q, "width": q, "angle_logits": np.zeros((8, 8, 18))})

@@ -1,0 +1,276 @@
+"""jaxgrasp.models: registry, shapes, parameter counts (Table 1), layers and the upsample index rule."""
+
+import json
+import subprocess
+import sys
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgrasp import models
+from jaxgrasp.grasp import NUM_ANGLE_CLASSES
+from jaxgrasp.models import layers
+
+NAMES = ("squeezenet", "cbam-squeezenet", "cbam-aspp-squeezenet")
+
+
+def _key(seed):
+    """An 'rbg' key: layer tests only need some init, and threefry's initialisers take seconds to compile."""
+    return jax.random.key(seed, impl="rbg")
+
+
+def _shapes(model, size=(67, 67), batch=2, train=False):
+    """Output shapes from an abstract forward pass (no compilation)."""
+    variables = jax.eval_shape(lambda k, x: model.init(k, x, train=False), jax.random.key(0),
+                               jax.ShapeDtypeStruct((1, 32, 32, model.in_channels), jnp.float32))
+    x = jax.ShapeDtypeStruct((batch, *size, model.in_channels), jnp.float32)
+    if train:
+        out, _ = jax.eval_shape(lambda v, i: model.apply(v, i, train=True, mutable=["batch_stats"]), variables, x)
+    else:
+        out = jax.eval_shape(lambda v, i: model.apply(v, i, train=False), variables, x)
+    return {k: v.shape for k, v in out.items()}, variables
+
+
+def _count(params):
+    return sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(params))
+
+
+def test_squeezenet_has_the_authors_209176_parameters():
+    _, variables = _shapes(models.build("squeezenet"))
+    assert _count(variables["params"]) == 209_176
+    assert models.count_params(variables["params"]) == 209_176
+
+
+def test_init_variables_gives_params_and_torch_initial_statistics():
+    model = models.build("squeezenet")
+    variables = models.init_variables(model, jax.random.key(0), input_size=(32, 32))
+    assert set(variables) == {"params", "batch_stats"}
+    assert models.count_params(variables["params"]) == 209_176
+    stem_stats = variables["batch_stats"]["stem"]["bn"]
+    np.testing.assert_array_equal(stem_stats["mean"], np.zeros(48, np.float32))
+    np.testing.assert_array_equal(stem_stats["var"], np.ones(48, np.float32))
+    assert variables["params"]["stem"]["conv"]["kernel"].shape == (3, 3, 1, 48)
+    assert set(variables["params"]["fire2"]) == {"squeeze", "expand_1x1", "expand_3x3"}
+
+
+@pytest.mark.parametrize("name,in_channels,sizes", [
+    ("squeezenet", 1, [(67, 67), (64, 96), (33, 41)]),
+    ("cbam-squeezenet", 3, [(67, 67), (41, 33)]),
+    ("cbam-aspp-squeezenet", 4, [(67, 67), (64, 96)]),
+])
+def test_outputs_are_input_sized_maps_for_any_size(name, in_channels, sizes):
+    model = models.build(name, in_channels=in_channels)
+    for size in sizes:
+        shapes, _ = _shapes(model, size)
+        assert shapes == {k: (2, *size, 1) for k in ("quality", "cos", "sin", "width")}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_classification_head_gives_19_logits_instead_of_cos_sin(name):
+    model = models.build(name, head="classification")
+    shapes, variables = _shapes(model, (67, 67))
+    assert shapes == {"quality": (2, 67, 67, 1), "angle_logits": (2, 67, 67, NUM_ANGLE_CLASSES), "width": (2, 67, 67, 1)}
+    assert NUM_ANGLE_CLASSES == 19
+    assert variables["params"]["angle_output"]["kernel"].shape == (1, 1, 4, 19)
+    assert "cos_output" not in variables["params"] and "sin_output" not in variables["params"]
+
+
+def test_train_mode_needs_mutable_batch_stats_and_returns_them():
+    model = models.build("cbam-aspp-squeezenet")
+    shapes, variables = _shapes(model, (64, 64), batch=1, train=True)
+    assert shapes["quality"] == (1, 64, 64, 1)
+    with pytest.raises(Exception, match="batch_stats"):
+        jax.eval_shape(lambda v, x: model.apply(v, x, train=True), variables,
+                       jax.ShapeDtypeStruct((1, 64, 64, 1), jnp.float32))
+
+
+def test_wrong_input_channels_is_refused_with_the_shape():
+    model = models.build("squeezenet", in_channels=4)
+    x = jax.ShapeDtypeStruct((1, 64, 64, 1), jnp.float32)
+    with pytest.raises(ValueError, match=r"4 channel\(s\).*\(1, 64, 64, 1\)"):
+        jax.eval_shape(lambda inp: model.init(jax.random.key(0), inp), x)
+
+
+@pytest.mark.parametrize("name,options", [
+    ("squeezenet", {}),
+    ("cbam-squeezenet", {"head": "classification", "in_channels": 3}),
+    ("cbam-aspp-squeezenet", {"aspp_rates": [2, 4, 8], "aspp_placement": "fire9", "aspp_channels": 16,
+                              "in_channels": 4}),
+])
+def test_describe_is_json_and_rebuilds_the_same_network(name, options):
+    model = models.build(name, **options)
+    spec = models.describe(model)
+    assert spec["name"] == name
+    spec = json.loads(json.dumps(spec))
+    assert models.build(spec["name"], **spec["options"]) == model
+    assert models.build(**spec) == model
+    assert models.build_from_spec(spec) == model
+    assert models.network_config(model) == spec
+    for key, value in options.items():
+        assert spec["options"][key] == value
+
+
+def test_describe_records_resolved_defaults():
+    spec = models.describe(models.build("cbam-aspp-squeezenet"))
+    assert spec["options"] == {"in_channels": 1, "head": "regression", "cbam_reduction": 16, "aspp_rates": [6, 12, 18],
+                               "aspp_placement": "conv10", "aspp_channels": 4}
+
+
+@pytest.mark.parametrize("call,message", [
+    (lambda: models.build("resnet"), "unknown network 'resnet'"),
+    (lambda: models.build("squeezenet", aspp_rates=(1, 2)), r"takes no option\(s\) \['aspp_rates'\]"),
+    (lambda: models.build("squeezenet", head="polar"), "head must be one of"),
+    (lambda: models.build("cbam-aspp-squeezenet", aspp_placement="stem"), "aspp_placement must be one of"),
+    (lambda: models.build("cbam-aspp-squeezenet", aspp_rates=(6, 0)), "aspp_rates must be a positive integer"),
+    (lambda: models.build("squeezenet", in_channels=0), "in_channels must be a positive integer"),
+])
+def test_build_refuses_bad_names_and_options(call, message):
+    with pytest.raises(ValueError, match=message):
+        call()
+
+
+# -- parameter table (the paper's Table 1) ----------------------------------------------------------------
+
+def _table(name, **options):
+    model = models.build(name, **options)
+    _, variables = _shapes(model, (32, 32))
+    return models.param_table(model, variables)
+
+
+def test_param_table_squeezenet_counts_209176_both_ways():
+    table = _table("squeezenet")
+    assert table.unique_total == table.per_call_total == 209_176
+    assert [r.module for r in table.rows][:3] == ["stem", "fire2", "fire3"]
+    assert table.row("stem").unique == 48 * 9 + 48 + 2 * 48
+
+
+def test_param_table_cbam_squeezenet_per_call_is_the_papers_226332():
+    table = _table("cbam-squeezenet")
+    assert table.per_call_total == 226_332
+    assert table.unique_total == 217_852
+    # The shared MLPs (48->3->48 and 256->16->256, bias-free) run twice; the 7x7 spatial convs once.
+    assert table.row("cbam1").unique == 2 * 48 * 3 + 2 * 49
+    assert table.row("cbam1").per_call == 2 * (2 * 48 * 3) + 2 * 49
+    assert table.row("cbam2").per_call - table.row("cbam2").unique == 2 * 256 * 16
+    assert [r.module for r in table.rows].index("cbam1") == 1
+
+
+def test_param_table_aspp_cost_on_conv10_and_on_fire9():
+    table = _table("cbam-aspp-squeezenet")
+    assert table.row("aspp").unique == table.row("aspp").per_call == 592
+    assert (table.unique_total, table.per_call_total) == (218_444, 226_924)
+    fire9 = _table("cbam-aspp-squeezenet", aspp_placement="fire9", aspp_channels=8)
+    assert "conv10" not in [r.module for r in fire9.rows]
+    assert fire9.row("aspp").unique == 8 * 256 + 3 * 9 * 256 * 8 + 8 * 256 + 5 * 8 * 4 + 2 * (5 * 8 + 4)
+
+
+def test_param_table_counts_real_calls_of_a_shared_module():
+    class Twice(nn.Module):
+        in_channels: int = 3  # param_table builds its probe input from it
+
+        @nn.compact
+        def __call__(self, x, train=False):
+            dense = nn.Dense(3, name="shared")
+            return dense(dense(x)) + nn.Dense(3, name="once")(x)
+
+    model = Twice()
+    variables = model.init(jax.random.key(0), jnp.zeros((1, 32, 32, 3)))
+    table = models.param_table(model, variables)
+    assert table.row("shared").unique == 12 and table.row("shared").per_call == 24
+    assert table.row("once").per_call == 12
+
+
+def test_param_table_text_lists_modules_and_totals():
+    text = _table("cbam-squeezenet").text()
+    lines = text.splitlines()
+    assert lines[0].split() == ["module", "unique", "per", "call"]
+    assert lines[-1].split() == ["total", "217,852", "226,332"]
+    assert any(line.split() == ["cbam2", "8,290", "16,482"] for line in lines)
+
+
+# -- layers --------------------------------------------------------------------------------------------
+
+def test_nearest_indices_follow_torchs_float32_rule_not_the_exact_or_half_pixel_one():
+    idx = layers.nearest_indices(37, 300)
+    assert idx[0] == 0 and idx[-1] == 36 and np.all(np.diff(idx) >= 0)
+    np.testing.assert_array_equal(idx, np.floor(np.arange(300, dtype=np.float32) * (np.float32(37) / np.float32(300))))
+    # jax.image.resize's half-pixel centres pick other rows for 37 -> 300
+    src = jnp.arange(37, dtype=jnp.float32)[None, :, None, None]
+    half = np.asarray(jax.image.resize(src, (1, 300, 1, 1), "nearest"))[0, :, 0, 0].astype(int)
+    assert not np.array_equal(idx, half)
+    # torch works in float32: floor(41 * float32(2/82)) is 0, where the exact 41*2//82 is 1
+    assert layers.nearest_indices(2, 82)[41] == 0 and 41 * 2 // 82 == 1
+
+
+def test_upsample_nearest_gathers_rows_and_columns():
+    x = jnp.arange(3 * 5, dtype=jnp.float32).reshape(1, 3, 5, 1)
+    y = layers.upsample_nearest(x, (7, 11))
+    rows, cols = layers.nearest_indices(3, 7), layers.nearest_indices(5, 11)
+    np.testing.assert_array_equal(np.asarray(y)[0, :, :, 0], np.asarray(x)[0, :, :, 0][np.ix_(rows, cols)])
+
+
+def test_cbam_matches_its_formula():
+    x = jax.random.normal(jax.random.key(1), (2, 9, 7, 8))
+    module = layers.CBAM()
+    variables = jax.jit(module.init)(_key(2), x)
+    p = jax.tree_util.tree_map(np.asarray, variables["params"])
+    w1 = p["channel"]["fc1"]["kernel"][0, 0]  # (8, max(8 // 16, 1) = 1)
+    w2 = p["channel"]["fc2"]["kernel"][0, 0]
+    assert w1.shape == (8, 1)
+    xn = np.asarray(x, np.float64)
+
+    def mlp(v):
+        return np.maximum(v @ w1, 0) @ w2
+
+    ca = 1 / (1 + np.exp(-(mlp(xn.mean((1, 2))) + mlp(xn.max((1, 2))))))
+    xc = xn * ca[:, None, None, :]
+    pooled = np.stack([xc.mean(-1), xc.max(-1)], -1)
+    pooled = np.pad(pooled, ((0, 0), (3, 3), (3, 3), (0, 0)))
+    k = p["spatial"]["conv"]["kernel"][..., 0]  # (7, 7, 2)
+    s = np.zeros(xc.shape[:3])
+    for i in range(7):
+        for j in range(7):
+            s += (pooled[:, i:i + 9, j:j + 7, :] * k[i, j]).sum(-1)
+    expected = xc / (1 + np.exp(-s))[..., None]
+    np.testing.assert_allclose(np.asarray(jax.jit(module.apply)(variables, x)), expected, rtol=1e-4, atol=1e-5)
+
+
+def test_conv_bn_running_average_uses_torchs_momentum():
+    unit = layers.ConvBN(4, 1)
+    x = jax.random.normal(jax.random.key(3), (3, 5, 5, 2)) * 2 + 1
+    variables = jax.jit(unit.init)(_key(4), x)
+    _, updates = jax.jit(lambda v, i: unit.apply(v, i, train=True, mutable=["batch_stats"]))(variables, x)
+    z = np.asarray(nn.Conv(4, (1, 1)).apply({"params": variables["params"]["conv"]}, x))
+    np.testing.assert_allclose(updates["batch_stats"]["bn"]["mean"], 0.1 * z.mean((0, 1, 2)), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(updates["batch_stats"]["bn"]["var"], 0.9 + 0.1 * z.var((0, 1, 2)), rtol=1e-5)
+
+
+def test_aspp_trains_with_batch_one_despite_its_pooling_bn():
+    aspp = layers.ASPP(features=4, channels=4, rates=(1, 2, 3))
+    x = jax.random.normal(jax.random.key(5), (1, 6, 6, 4))
+    variables = jax.jit(aspp.init)(_key(6), x)
+    y, updates = jax.jit(lambda v, i: aspp.apply(v, i, train=True, mutable=["batch_stats"]))(variables, x)
+    assert y.shape == (1, 6, 6, 4) and bool(jnp.all(jnp.isfinite(y)))
+    assert set(updates["batch_stats"]) == {"branch_1x1", "atrous_0", "atrous_1", "atrous_2", "pooling", "project"}
+    assert all("bias" not in p["conv"] for p in variables["params"].values())
+
+
+def test_importing_models_does_not_import_torch():
+    code = "import sys, jaxgrasp.models, jaxgrasp.models.losses; assert 'torch' not in sys.modules, 'torch imported'"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+
+
+def test_random_and_abstract_variables_have_the_init_structure():
+    model = models.build("cbam-squeezenet")
+    variables = models.random_variables(model, seed=1)
+    _, shapes = _shapes(model, (32, 32))
+    expected = {c: shapes[c] for c in ("params", "batch_stats")}
+    assert jax.tree_util.tree_structure(variables) == jax.tree_util.tree_structure(expected)
+    assert jax.tree_util.tree_map(lambda a: a.shape, models.abstract_variables(model)) == \
+        jax.tree_util.tree_map(lambda a: a.shape, expected)
+    var = np.asarray(variables["batch_stats"]["stem"]["bn"]["var"])
+    assert var.min() >= 0.5 and var.max() <= 1.5 and var.std() > 0

@@ -1,0 +1,180 @@
+"""The training loop on tiny synthetic runs: learning, determinism, resume, data parallelism, failure paths."""
+
+import dataclasses
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from jaxgrasp.checkpoint import CheckpointStore
+from jaxgrasp.data.synthetic import generate_dataset
+from jaxgrasp.training import loop
+from jaxgrasp.training.config import TrainConfig
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def synthetic_root(tmp_path_factory) -> pathlib.Path:
+    root = tmp_path_factory.mktemp("synthetic")
+    generate_dataset(root, 16, seed=5)
+    return root
+
+
+def _config(root, tmp_path, **overrides) -> TrainConfig:
+    base = dict(dataset="cornell", dataset_path=str(root), network="squeezenet", input_size=64, crop_size=200,
+                batch_size=4, epochs=2, batches_per_epoch=3, val_batches=1, lr=3e-3, lr_schedule="cosine",
+                warmup_steps=1, outdir=str(tmp_path / "out"), progress=False, seed=1)
+    base.update(overrides)
+    return TrainConfig(**base)
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(jax.device_get(tree))]
+
+
+def _quiet(*_args, **_kw):
+    pass
+
+
+RUN = dict(epochs=3, batches_per_epoch=3, lr_schedule="constant")
+
+
+@pytest.fixture(scope="module")
+def full_run(synthetic_root, tmp_path_factory):
+    """One uninterrupted tiny run that several tests compare against."""
+    return loop.fit(_config(synthetic_root, tmp_path_factory.mktemp("full"), **RUN), say=_quiet)
+
+
+def test_a_few_steps_lower_the_loss(full_run):
+    rows = [json.loads(line) for line in (full_run.log_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [1, 2, 3]
+    assert rows[-1]["train_loss"] < 0.5 * rows[0]["train_loss"]
+    assert full_run.curves.is_file() and full_run.curves.stat().st_size > 1000
+    assert (full_run.log_dir / "split.json").is_file()
+    assert list((full_run.log_dir / "tensorboard").iterdir())
+    assert 0.0 <= full_run.metrics["val_accuracy"] <= 1.0
+
+
+def test_same_seed_same_parameters(synthetic_root, tmp_path, full_run):
+    again = loop.fit(_config(synthetic_root, tmp_path, **RUN), say=_quiet)
+    for x, y in zip(_leaves(full_run.state.variables), _leaves(again.state.variables)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_interrupted_then_resumed_equals_uninterrupted(synthetic_root, tmp_path, full_run):
+    def interrupt_after_first_epoch(message):
+        if message.startswith("epoch 1/"):
+            raise KeyboardInterrupt
+
+    interrupted = _config(synthetic_root, tmp_path, **RUN)
+    with pytest.raises(KeyboardInterrupt):
+        loop.fit(interrupted, say=interrupt_after_first_epoch)
+    assert CheckpointStore(interrupted.ckpt_dir, read_only=True).latest_step() == 3
+    resumed = loop.fit(dataclasses.replace(interrupted, resume=True), say=_quiet)
+    assert int(resumed.state.step) == int(full_run.state.step) == 9
+    for x, y in zip(_leaves(full_run.state.variables), _leaves(resumed.state.variables)):
+        np.testing.assert_array_equal(x, y)
+    for x, y in zip(_leaves(full_run.state.opt_state), _leaves(resumed.state.opt_state)):
+        np.testing.assert_array_equal(x, y)
+    rows = [json.loads(line) for line in (resumed.log_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [1, 2, 3]
+
+
+def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(synthetic_root, tmp_path, monkeypatch):
+    real = loop.make_train_step
+
+    def poisoned(*args, **kw):
+        step = real(*args, **kw)
+
+        def wrapped(state, batch):
+            new_state, metrics = step(state, batch)
+            if int(new_state.step) >= 5:
+                metrics = {**metrics, "loss": np.float32("nan")}
+            return new_state, metrics
+        return wrapped
+
+    monkeypatch.setattr(loop, "make_train_step", poisoned)
+    config = _config(synthetic_root, tmp_path, **RUN)
+    with pytest.raises(loop.NonFiniteLossError, match=r"loss is nan at step 5 .*checkpoint 3"):
+        loop.fit(config, say=_quiet)
+    store = CheckpointStore(config.ckpt_dir, read_only=True)
+    assert store.latest_step() == 3
+    assert store.read_json("network")["name"] == "squeezenet"
+
+
+def test_bad_samples_are_skipped_and_too_many_stop_the_run(synthetic_root, tmp_path, caplog):
+    import shutil
+
+    root = tmp_path / "data"
+    shutil.copytree(synthetic_root, root)
+    depth_files = sorted(root.rglob("pcd*d.tiff"))
+    depth_files[0].write_bytes(b"not a tiff")
+    result = loop.fit(_config(root, tmp_path, **{**RUN, "epochs": 1}, split=0.75, max_bad_fraction=0.2), say=_quiet)
+    assert int(result.state.step) == 3
+    assert any(depth_files[0].name in r.getMessage() for r in caplog.records)
+    for f in depth_files[1:8]:
+        f.write_bytes(b"")
+    from jaxgrasp.data.pipeline import TooManyBadSamplesError
+
+    with pytest.raises(TooManyBadSamplesError, match=r"pcd\d+d\.tiff"):
+        loop.fit(_config(root, tmp_path / "again", **{**RUN, "epochs": 1}, split=0.75, max_bad_fraction=0.2),
+                 say=_quiet)
+
+
+MULTI_DEVICE_SCRIPT = textwrap.dedent("""
+    import json, sys
+    import jax, numpy as np
+    from jaxgrasp import models
+    from jaxgrasp.data import open_dataset
+    from jaxgrasp.data.pipeline import make_loader
+    from jaxgrasp.training.config import TrainConfig
+    from jaxgrasp.training.loop import pipeline_config
+    from jaxgrasp.training.state import create_state, make_mesh
+    from jaxgrasp.training.step import make_train_step, put_batch, put_replicated
+
+    assert len(jax.devices()) == 4, jax.devices()
+    config = TrainConfig(dataset="cornell", dataset_path=sys.argv[1], input_size=64, crop_size=200, batch_size=8,
+                         network="cbam-aspp-squeezenet")  # BatchNorm everywhere, ASPP's global pool too
+    reader = open_dataset("cornell", sys.argv[1], use_rgb=False)
+    batch = next(iter(make_loader(reader, None, pipeline_config(config), train=True)))
+    model = models.build(config.network)
+    variables = jax.device_get(models.init_variables(model, jax.random.key(0), (64, 64)))  # host copy: steps donate
+    # SGD, not Adam: conv biases before BatchNorm have a true gradient of zero, and Adam scales the float
+    # noise there up to +-lr, which would hide a real difference between the two steps or fake one.
+    import optax
+    tx = optax.sgd(0.05)
+    out = {}
+    for n in (1, 4):
+        mesh = make_mesh(n)
+        state = put_replicated(create_state(variables, tx, 0), mesh)
+        step = make_train_step(model, tx, mesh)
+        state, metrics = step(state, put_batch(batch, mesh))
+        out[n] = (float(metrics["loss"]), [np.asarray(x) for x in jax.tree_util.tree_leaves(state.variables)])
+    init = [np.asarray(x) for x in jax.tree_util.tree_leaves(variables)]
+    d1 = [a - b for a, b in zip(out[1][1], init)]
+    d4 = [a - b for a, b in zip(out[4][1], init)]
+    gap = np.sqrt(sum(float(np.sum((a - b) ** 2)) for a, b in zip(d1, d4)))
+    size = np.sqrt(sum(float(np.sum(a ** 2)) for a in d1))
+    print(json.dumps({"loss1": out[1][0], "loss4": out[4][0], "relative_update_gap": gap / size,
+                      "update_norm": size}))
+""")
+
+
+def test_four_device_step_equals_single_device(synthetic_root):
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, "-c", MULTI_DEVICE_SCRIPT, str(synthetic_root)], env=env, cwd=REPO,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["loss1"] == pytest.approx(result["loss4"], rel=1e-5)
+    assert result["update_norm"] > 1e-2  # the step did move the parameters (and the batch statistics)
+    # One step, so float reassociation stays at its own size (measured 6e-6 to 2e-4: BatchNorm variances are
+    # E[x^2] - E[x]^2, which magnifies reordered sums); later steps amplify it.
+    assert result["relative_update_gap"] < 1e-3

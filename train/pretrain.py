@@ -1,0 +1,30 @@
+"""Single-object pretraining: `python -m train.pretrain` (no arguments: synthetic data, about 10 minutes on 2 cores).
+
+Writes `<outdir>/cornell.ckpt` (orbax checkpoints) and `<outdir>/cornell.logs` (metrics.jsonl, TensorBoard
+events, curves.png, split.json). On real Cornell: `--dataset cornell --dataset-path PATH`.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from jaxgrasp.training.config import add_flags, from_args
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m train.pretrain", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_flags(parser)
+    config = from_args(parser.parse_args(argv))
+    from jaxgrasp.training.loop import fit  # after flag parsing, so --help stays instant
+
+    result = fit(config)
+    print(f"done in {result.seconds / 60:.1f} min: final val accuracy {result.metrics.get('val_accuracy', float('nan')):.3f}"
+          f" (best {result.best_accuracy:.3f} at step {result.best_step}), "
+          f"{result.train_images_per_s:.1f} training images/s")
+    print(f"checkpoint: {result.ckpt_dir}\ncurves: {result.curves}\nmetrics: {result.log_dir / 'metrics.jsonl'}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
