@@ -227,8 +227,7 @@ def load_network(directory: str | os.PathLike, step: int | str | None = None) ->
         if network is None:
             raise CheckpointError(f"{store.directory}: step has no 'network' item; cannot tell which net to build")
         model = models.build(network["name"], **network.get("options", {}))
-        target = models.init_variables(model, jax.random.key(0), input_size=(32, 32))
-        variables = store.restore_variables(target, step)
+        variables = store.restore_variables(models.abstract_variables(model), step)
         config = store.read_json("config", step)
     finally:
         store.close()

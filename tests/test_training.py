@@ -178,3 +178,26 @@ def test_four_device_step_equals_single_device(synthetic_root):
     # One step, so float reassociation stays at its own size (measured 6e-6 to 2e-4: BatchNorm variances are
     # E[x^2] - E[x]^2, which magnifies reordered sums); later steps amplify it.
     assert result["relative_update_gap"] < 1e-3
+
+
+def test_evaluate_command_scores_a_checkpoint_and_draws_it(full_run, tmp_path):
+    from train import evaluate as evaluate_cmd
+
+    out = tmp_path / "eval.json"
+    metrics = evaluate_cmd.main(["--ckpt", str(full_run.ckpt_dir), "--step", "latest", "--figure",
+                                 str(tmp_path / "eval.png"), "--figure-samples", "2", "--json", str(out)])
+    val_names = json.loads((full_run.log_dir / "split.json").read_text())["splits"]["val"]
+    assert metrics["samples"] == len(val_names) and metrics["split"] == "val"  # the run's own split, rebuilt
+    assert metrics["val_accuracy"] == pytest.approx(full_run.metrics["val_accuracy"])
+    assert (tmp_path / "eval.png").stat().st_size > 10_000
+    assert json.loads(out.read_text())["network"] == "squeezenet"
+
+
+def test_restoring_into_another_network_names_the_parameter(full_run):
+    from jaxgrasp import models
+    from jaxgrasp.checkpoint import CheckpointError
+
+    store = CheckpointStore(full_run.ckpt_dir, read_only=True)
+    other = models.abstract_variables(models.build("cbam-squeezenet"))
+    with pytest.raises(CheckpointError, match=r"params/cbam1/"):
+        store.restore_variables(other)

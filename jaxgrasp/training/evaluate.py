@@ -12,7 +12,7 @@ from typing import Callable, Iterable
 import jax
 import numpy as np
 
-from jaxgrasp.decode import decode_maps
+from jaxgrasp.decode import decode_maps, smooth_maps
 from jaxgrasp.grasp import grasp_correct
 
 
@@ -22,10 +22,12 @@ def decode_distance(input_size: int, crop_size: int | None) -> int:
     return max(1, int(round(20 * scale)))
 
 
-def score_batch(maps: dict, batch: dict, *, top_k: int = 5, min_distance: int = 20) -> list[dict]:
+def score_batch(maps: dict, batch: dict, *, top_k: int = 5, min_distance: int = 20,
+                keep_images: bool = False) -> list[dict]:
     """Per-image records: predicted grasps and whether the top-1 / any of the top-k is correct.
 
     Padding rows (`valid` False) and images without ground truth are left out: they cannot be scored.
+    `keep_images` adds the input, the true rectangles and the smoothed maps, for figures.
     """
     records = []
     n_img = maps["quality"].shape[0]
@@ -35,21 +37,40 @@ def score_batch(maps: dict, batch: dict, *, top_k: int = 5, min_distance: int = 
         if not valid[i] or n_true == 0:
             continue
         truths = np.asarray(batch["rectangles"][i][:n_true], np.float64)
-        grasps = decode_maps({k: v[i] for k, v in maps.items()}, max_grasps=top_k, min_distance=min_distance)
+        one = {k: v[i] for k, v in maps.items()}
+        grasps = decode_maps(one, max_grasps=top_k, min_distance=min_distance)
         correct = [grasp_correct(g, truths) for g in grasps]
-        records.append({
+        record = _figure_row(one, batch["image"][i], truths) if keep_images else {}
+        record.update({
             "index": int(batch["index"][i]) if "index" in batch else i,
             "grasps": grasps,
             "top1": bool(correct[:1] and correct[0]),
             "topk": any(correct),
             "num_truths": n_true,
         })
+        records.append(record)
     return records
 
 
+def _figure_row(maps: dict, image: np.ndarray, truths: np.ndarray) -> dict:
+    if "angle_logits" in maps:
+        from jaxgrasp.grasp import class_to_angle
+
+        angle = class_to_angle(np.argmax(np.asarray(maps["angle_logits"])[..., 1:], axis=-1) + 1)
+        q, _, width = smooth_maps(maps["quality"], np.ones_like(maps["quality"]), np.zeros_like(maps["quality"]),
+                                  maps["width"])
+    else:
+        q, angle, width = smooth_maps(maps["quality"], maps["cos"], maps["sin"], maps["width"])
+    return {"image": np.asarray(image), "truths": truths, "maps": {"quality": q, "angle": angle, "width": width}}
+
+
 def evaluate(eval_step: Callable, variables: dict, batches: Iterable[dict], put: Callable, *,
-             top_k: int = 5, min_distance: int = 20, max_batches: int | None = None) -> tuple[dict, list[dict]]:
-    """Mean losses, top-1 / top-k accuracy and images/s over `batches` (at most `max_batches`)."""
+             top_k: int = 5, min_distance: int = 20, max_batches: int | None = None,
+             keep_images: int = 0) -> tuple[dict, list[dict]]:
+    """Mean losses, top-1 / top-k accuracy and images/s over `batches` (at most `max_batches`).
+
+    The records of about the first `keep_images` images also carry what `figures.prediction_figure` draws.
+    """
     losses: dict[str, list[float]] = {}
     records: list[dict] = []
     images, seconds = 0, 0.0
@@ -63,7 +84,8 @@ def evaluate(eval_step: Callable, variables: dict, batches: Iterable[dict], put:
         images += maps["quality"].shape[0]
         for k, v in jax.device_get(batch_losses).items():
             losses.setdefault(k, []).append(float(v))
-        records.extend(score_batch(maps, batch, top_k=top_k, min_distance=min_distance))
+        records.extend(score_batch(maps, batch, top_k=top_k, min_distance=min_distance,
+                                   keep_images=len(records) < keep_images))
     if not records:
         raise ValueError("evaluation scored no image: the validation split is empty or has no ground truth")
     metrics = {f"val_{k}": float(np.mean(v)) for k, v in losses.items()}

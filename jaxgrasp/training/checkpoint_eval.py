@@ -1,0 +1,67 @@
+"""Evaluating a saved checkpoint: rebuild its network and data from what it recorded, score, draw.
+
+`train.evaluate` is a thin wrapper around `evaluate_checkpoint`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+from jaxgrasp import models
+from jaxgrasp.checkpoint import load_network
+from jaxgrasp.data.pipeline import make_loader
+from jaxgrasp.figures import prediction_figure
+from jaxgrasp.training.config import TrainConfig
+from jaxgrasp.training.data import dataset_and_split, pipeline_config
+from jaxgrasp.training.evaluate import decode_distance, evaluate
+from jaxgrasp.training.state import make_mesh
+from jaxgrasp.training.step import make_eval_step, put_batch, put_replicated
+
+
+def config_from_checkpoint(stored: dict | None, **overrides) -> TrainConfig:
+    """The run's TrainConfig (fields it did not record take today's defaults), with `overrides` applied."""
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in (stored or {}).items() if k in known}
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    return TrainConfig(**values)
+
+
+def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", split: str = "val",
+                        figure: str | pathlib.Path | None = None, figure_samples: int = 6,
+                        say=print, **overrides) -> dict:
+    """Top-1/top-k accuracy, losses and images/s of a checkpoint on a split of its data set.
+
+    `overrides` are TrainConfig fields (e.g. dataset, dataset_path, split_file, batch_size). With another
+    data set than the run's, every sample is scored ('all'). Writes `figure` (PNG) when given.
+    """
+    network, variables, stored = load_network(ckpt, step)
+    new_data = any(overrides.get(k) is not None for k in ("dataset", "dataset_path"))
+    config = config_from_checkpoint(stored, **overrides)
+    if network["options"].get("in_channels", config.in_channels) != config.in_channels:
+        raise ValueError(f"{ckpt}: the network takes {network['options']['in_channels']} input channels, the "
+                         f"data flags give {config.in_channels} (--use-depth/--use-rgb)")
+    reader, data_split = dataset_and_split(config, say=say)
+    indices = list(range(len(reader))) if new_data or split == "all" else data_split.indices(reader, split)
+    model = models.build(network["name"], **network["options"])
+    mesh = make_mesh(config.num_devices)
+    loader = make_loader(reader, indices, pipeline_config(config), train=False)
+    metrics, records = evaluate(make_eval_step(model, mesh, loss_kind=config.loss), put_replicated(variables, mesh),
+                                loader, lambda b: put_batch(b, mesh), top_k=config.top_k,
+                                min_distance=decode_distance(config.input_size, config.crop_size),
+                                keep_images=figure_samples if figure else 0)
+    metrics.update({"checkpoint": str(pathlib.Path(ckpt).absolute()), "network": network["name"],
+                    "split": "all" if new_data else split, "samples": len(indices)})
+    if figure:
+        rows = [dict(r, caption=f"{reader.names[r['index']]}: top-1 {'correct' if r['top1'] else 'wrong'}")
+                for r in records if "image" in r][:figure_samples]
+        metrics["figure"] = str(prediction_figure(rows, figure, title=f"{network['name']} on {config.dataset}"))
+    metrics["per_image_top1"] = [bool(r["top1"]) for r in records]
+    return metrics
+
+
+def summary_line(metrics: dict, top_k: int) -> str:
+    return (f"{metrics['network']} on {metrics['val_images']} scored images of {metrics['samples']} "
+            f"({metrics['split']} split): top-1 accuracy {metrics['val_accuracy']:.3f}, top-{top_k} "
+            f"{metrics[f'val_top{top_k}_accuracy']:.3f}, loss {metrics['val_loss']:.4f}, "
+            f"{metrics['val_images_per_s']:.1f} images/s (jit forward and transfer)")
