@@ -108,7 +108,6 @@ def test_describe_is_json_and_rebuilds_the_same_network(name, options):
     assert models.build(spec["name"], **spec["options"]) == model
     assert models.build(**spec) == model
     assert models.build_from_spec(spec) == model
-    assert models.network_config(model) == spec
     for key, value in options.items():
         assert spec["options"][key] == value
 

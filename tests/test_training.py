@@ -140,8 +140,11 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
     from jaxgrasp.training.step import make_train_step, put_batch, put_replicated
 
     assert len(jax.devices()) == 4, jax.devices()
+    # Random-angle rotation resamples the depth bilinearly: the generator's 1 mm depth steps would otherwise leave
+    # exact ties inside max-pool windows, where either choice is a valid gradient and the sharded program may
+    # route it to another element than the single-device one (a 1% gradient difference, not float noise).
     config = TrainConfig(dataset="cornell", dataset_path=sys.argv[1], input_size=64, crop_size=200, batch_size=8,
-                         network="cbam-aspp-squeezenet")  # BatchNorm everywhere, ASPP's global pool too
+                         network="cbam-aspp-squeezenet", rotate="random")  # BN everywhere, ASPP's pool too
     reader = open_dataset("cornell", sys.argv[1], use_rgb=False)
     batch = next(iter(make_loader(reader, None, pipeline_config(config), train=True)))
     model = models.build(config.network)

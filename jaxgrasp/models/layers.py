@@ -4,11 +4,21 @@ Every block is NHWC and names its children so that the parameter tree reads like
 state_dict: a conv-BN(-ReLU) unit holds ``conv`` and ``bn`` (torch ``Sequential`` index 0 and 1), a Fire holds
 ``squeeze``, ``expand_1x1`` and ``expand_3x3``. BatchNorm follows torch's defaults (eps 1e-5, running averages
 updated with weight 0.1 on the new batch, i.e. flax ``momentum=0.9``). The blocks own no I/O and no torch.
+
+Frozen BatchNorm: the blocks that hold a BatchNorm take ``frozen_bn``, a tuple of regular expressions over
+module paths ('fire2/squeeze/bn', from the root of ``apply``). A BN whose path is matched by one of them
+(``re.fullmatch`` of the pattern followed by an optional '/...' suffix, so 'fire2' covers everything in
+fire2) normalises with its running statistics and leaves them untouched even when ``train`` is True, so a
+frozen layer is bit-for-bit unchanged by training (`jaxgrasp.transfer` computes the tuple from freeze
+patterns).
 """
 
 from __future__ import annotations
 
 from typing import Sequence
+
+import functools
+import re
 
 import flax.linen as nn
 import jax
@@ -22,6 +32,28 @@ BN_EPSILON = 1e-5
 def batch_norm(train: bool, name: str = "bn") -> nn.BatchNorm:
     """A BatchNorm with torch's BatchNorm2d defaults; batch statistics when ``train``."""
     return nn.BatchNorm(use_running_average=not train, momentum=BN_MOMENTUM, epsilon=BN_EPSILON, name=name)
+
+
+@functools.lru_cache(maxsize=256)
+def _compiled(patterns: tuple[str, ...]) -> re.Pattern | None:
+    if not patterns:
+        return None
+    try:
+        return re.compile("|".join(f"(?:{p})" for p in patterns))
+    except re.error as exc:
+        raise ValueError(f"frozen_bn: invalid regular expression among {patterns}: {exc}") from None
+
+
+def path_matched(path: str, patterns: tuple[str, ...]) -> bool:
+    """Whether ``patterns`` select the module or leaf at ``path`` ('fire2/squeeze/bn'): some pattern matches
+    the whole path, or a leading run of its '/'-separated parts (the rule of ``jaxgrasp.transfer``)."""
+    regex = _compiled(tuple(patterns))
+    return regex is not None and re.fullmatch(f"(?:{regex.pattern})(?:/.*)?", path) is not None
+
+
+def bn_is_frozen(module: nn.Module, frozen_bn: tuple[str, ...], name: str = "bn") -> bool:
+    """Whether the BatchNorm child ``name`` of ``module`` (bound) is frozen by ``frozen_bn``."""
+    return bool(frozen_bn) and path_matched("/".join((*module.path, name)), tuple(frozen_bn))
 
 
 def conv(features: int, kernel: int, *, use_bias: bool = True, dilation: int = 1, name: str | None = None) -> nn.Conv:
@@ -39,11 +71,12 @@ class ConvBN(nn.Module):
     use_bias: bool = True
     dilation: int = 1
     relu: bool = True
+    frozen_bn: tuple[str, ...] = ()  # module-path patterns of frozen BatchNorms (module docstring)
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
         x = conv(self.features, self.kernel, use_bias=self.use_bias, dilation=self.dilation, name="conv")(x)
-        x = batch_norm(train)(x)
+        x = batch_norm(train and not bn_is_frozen(self, self.frozen_bn))(x)
         return nn.relu(x) if self.relu else x
 
 
@@ -53,14 +86,16 @@ class Fire(nn.Module):
 
     features: int
     squeeze: int
+    frozen_bn: tuple[str, ...] = ()
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
         if self.features % 2:
             raise ValueError(f"Fire features must be even (two expands of half each), got {self.features}")
-        s = ConvBN(self.squeeze, 1, name="squeeze")(x, train)
-        e1 = ConvBN(self.features // 2, 1, name="expand_1x1")(s, train)
-        e3 = ConvBN(self.features // 2, 3, name="expand_3x3")(s, train)
+        fz = self.frozen_bn
+        s = ConvBN(self.squeeze, 1, frozen_bn=fz, name="squeeze")(x, train)
+        e1 = ConvBN(self.features // 2, 1, frozen_bn=fz, name="expand_1x1")(s, train)
+        e3 = ConvBN(self.features // 2, 3, frozen_bn=fz, name="expand_3x3")(s, train)
         return jnp.concatenate([e1, e3], axis=-1)
 
 
@@ -123,16 +158,20 @@ class ASPP(nn.Module):
     features: int
     channels: int
     rates: Sequence[int] = (6, 12, 18)
+    frozen_bn: tuple[str, ...] = ()
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
-        outs = [ConvBN(self.channels, 1, use_bias=False, name="branch_1x1")(x, train)]
+        fz = self.frozen_bn
+        outs = [ConvBN(self.channels, 1, use_bias=False, frozen_bn=fz, name="branch_1x1")(x, train)]
         for i, rate in enumerate(self.rates):
-            outs.append(ConvBN(self.channels, 3, use_bias=False, dilation=int(rate), name=f"atrous_{i}")(x, train))
-        pooled = ConvBN(self.channels, 1, use_bias=False, name="pooling")(
+            outs.append(ConvBN(self.channels, 3, use_bias=False, dilation=int(rate), frozen_bn=fz,
+                               name=f"atrous_{i}")(x, train))
+        pooled = ConvBN(self.channels, 1, use_bias=False, frozen_bn=fz, name="pooling")(
             jnp.mean(x, axis=(1, 2), keepdims=True), train)
         outs.append(jnp.broadcast_to(pooled, x.shape[:3] + (self.channels,)))
-        return ConvBN(self.features, 1, use_bias=False, name="project")(jnp.concatenate(outs, axis=-1), train)
+        return ConvBN(self.features, 1, use_bias=False, frozen_bn=fz, name="project")(
+            jnp.concatenate(outs, axis=-1), train)
 
 
 def nearest_indices(in_size: int, out_size: int) -> np.ndarray:

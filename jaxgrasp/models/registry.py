@@ -91,9 +91,6 @@ def describe(model: GraspSqueezeNet) -> dict[str, Any]:
     return {"name": name, "options": options}
 
 
-network_config = describe  # the name checkpoints and configs use for the same spec
-
-
 def build_from_spec(spec: Mapping[str, Any] | GraspSqueezeNet | str) -> GraspSqueezeNet:
     """A module from a spec dict (``describe``'s form), a module (returned as is) or a bare network name."""
     if isinstance(spec, GraspSqueezeNet):

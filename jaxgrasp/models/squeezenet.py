@@ -27,7 +27,7 @@ import flax.linen as nn
 import jax
 
 from jaxgrasp.grasp import NUM_ANGLE_CLASSES  # the paper's 18 ten-degree bins + background (19)
-from jaxgrasp.models.layers import ASPP, CBAM, ConvBN, Fire, max_pool_2x2, upsample_nearest
+from jaxgrasp.models.layers import ASPP, CBAM, ConvBN, Fire, max_pool_2x2, path_matched, upsample_nearest
 
 HEADS = ("regression", "classification")
 ASPP_PLACEMENTS = ("conv10", "fire9")
@@ -60,6 +60,11 @@ class GraspSqueezeNet(nn.Module):
     quality, width and (B,H,W,19) ``angle_logits`` (class 0 background, 1..18 angle bins) from a 1x1 conv
     ``angle_output`` in place of ``cos_output``/``sin_output``. ``aspp_placement='conv10'`` puts the ASPP on
     conv10's output (4 -> 4); ``'fire9'`` puts it on fire9's 256 channels projecting to 4, replacing conv10.
+
+    ``frozen_bn`` (module-path patterns, see ``jaxgrasp.models.layers``) makes the matching BatchNorm layers
+    run on their running statistics and leave them unchanged even with ``train=True``. It is a training
+    setting, not part of the architecture: ``describe`` leaves it out, parameters and the torch mirror do
+    not depend on it, and ``model.clone(frozen_bn=...)`` sets it on a built network.
     """
 
     in_channels: int = 1
@@ -70,6 +75,7 @@ class GraspSqueezeNet(nn.Module):
     aspp_rates: Sequence[int] = (6, 12, 18)
     aspp_placement: str = "conv10"
     aspp_channels: int | None = None
+    frozen_bn: tuple[str, ...] = ()
 
     def _check(self, x: jax.Array) -> None:
         if self.head not in HEADS:
@@ -81,16 +87,20 @@ class GraspSqueezeNet(nn.Module):
                              f"{tuple(x.shape)}")
         if min(x.shape[1:3]) < 8:
             raise ValueError(f"input must be at least 8x8 (three 2x2 poolings), got {tuple(x.shape[1:3])}")
+        if isinstance(self.frozen_bn, str) or not all(isinstance(p, str) for p in self.frozen_bn):
+            raise ValueError(f"frozen_bn must be a tuple of module-path patterns, got {self.frozen_bn!r}")
+        path_matched("", tuple(self.frozen_bn))  # a bad regular expression fails here, naming itself
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool = False) -> dict[str, jax.Array]:
         self._check(x)
-        h = ConvBN(48, 3, name="stem")(x, train)
+        fz = tuple(self.frozen_bn)
+        h = ConvBN(48, 3, frozen_bn=fz, name="stem")(x, train)
         if self.cbam:
             h = CBAM(self.cbam_reduction, name="cbam1")(h)
         h = max_pool_2x2(h)
         for name, features, squeeze, residual in FIRES:
-            out = Fire(features, squeeze, name=name)(h, train)
+            out = Fire(features, squeeze, frozen_bn=fz, name=name)(h, train)
             h = out + h if residual else out
             if name in POOL_AFTER:
                 h = max_pool_2x2(h)
@@ -98,11 +108,11 @@ class GraspSqueezeNet(nn.Module):
             h = CBAM(self.cbam_reduction, name="cbam2")(h)
         channels = self.aspp_channels or default_aspp_channels(self.aspp_placement)
         if self.aspp and self.aspp_placement == "fire9":
-            h = ASPP(CONV10_FEATURES, channels, tuple(self.aspp_rates), name="aspp")(h, train)
+            h = ASPP(CONV10_FEATURES, channels, tuple(self.aspp_rates), frozen_bn=fz, name="aspp")(h, train)
         else:
             h = nn.Conv(CONV10_FEATURES, (1, 1), name="conv10")(h)
             if self.aspp:
-                h = ASPP(CONV10_FEATURES, channels, tuple(self.aspp_rates), name="aspp")(h, train)
+                h = ASPP(CONV10_FEATURES, channels, tuple(self.aspp_rates), frozen_bn=fz, name="aspp")(h, train)
         h = upsample_nearest(h, x.shape[1:3])
         quality = nn.Conv(1, (1, 1), name="pos_output")(h)
         if self.head == "classification":

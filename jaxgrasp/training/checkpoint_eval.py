@@ -53,15 +53,31 @@ def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", s
     metrics.update({"checkpoint": str(pathlib.Path(ckpt).absolute()), "network": network["name"],
                     "split": "all" if new_data else split, "samples": len(indices)})
     if figure:
-        rows = [dict(r, caption=f"{reader.names[r['index']]}: top-1 {'correct' if r['top1'] else 'wrong'}")
-                for r in records if "image" in r][:figure_samples]
+        rows = [dict(r, caption=_caption(reader.names[r["index"]], r)) for r in records if "image" in r]
+        rows = rows[:figure_samples]
         metrics["figure"] = str(prediction_figure(rows, figure, title=f"{network['name']} on {config.dataset}"))
     metrics["per_image_top1"] = [bool(r["top1"]) for r in records]
+    if any("objects" in r for r in records):
+        metrics["per_image_objects_top1"] = [r["objects"]["top1"] if "objects" in r else None for r in records]
     return metrics
 
 
+def _caption(name: str, record: dict) -> str:
+    text = f"{name}: top-1 {'correct' if record['top1'] else 'wrong'}"
+    if "objects" in record:
+        objects = record["objects"]
+        text += f", {sum(objects['top1'])}/{len(objects['top1'])} objects grasped (top-1 per object)"
+    return text
+
+
 def summary_line(metrics: dict, top_k: int) -> str:
-    return (f"{metrics['network']} on {metrics['val_images']} scored images of {metrics['samples']} "
+    line = (f"{metrics['network']} on {metrics['val_images']} scored images of {metrics['samples']} "
             f"({metrics['split']} split): top-1 accuracy {metrics['val_accuracy']:.3f}, top-{top_k} "
             f"{metrics[f'val_top{top_k}_accuracy']:.3f}, loss {metrics['val_loss']:.4f}, "
             f"{metrics['val_images_per_s']:.1f} images/s (jit forward and transfer)")
+    if "val_object_accuracy" in metrics:
+        line += (f"\n{metrics['val_objects']} objects: top-1 per object {metrics['val_object_accuracy']:.3f}, "
+                 f"top-{top_k} {metrics[f'val_object_top{top_k}_accuracy']:.3f}; every object of the image "
+                 f"grasped {metrics['val_scene_accuracy']:.3f} (top-1 per object), "
+                 f"{metrics[f'val_scene_top{top_k}_accuracy']:.3f} (top-{top_k})")
+    return line

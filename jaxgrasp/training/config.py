@@ -1,7 +1,8 @@
 """Run configuration: one frozen dataclass, one command-line flag per field.
 
 `train.pretrain` and `train.finetune` build a `TrainConfig` from their flags (each field's `help` is its
-`--help` text) and hand it to the one training loop; they differ only in defaults.
+`--help` text) and hand it to the one training loop; they differ only in defaults (fine-tuning sets
+`init`, `freeze` and `reinit`, see `jaxgrasp.transfer` for the patterns).
 """
 
 from __future__ import annotations
@@ -41,26 +42,36 @@ class TrainConfig:
     ds_rotate: float = _f(0.0, "shift the start of the split by this fraction of the data set (GG-CNN's "
                                "--ds-rotate, for cross-validation folds)")
     split_file: str | None = _f(None, "JSON split to use (written by an earlier run); default: make one and save it")
-    rotate: str = _f("random", "training rotation augmentation: none, random or 90 (multiples of 90 degrees)")
+    rotate: str = _f("90", "training rotation augmentation: none, random or 90 (multiples of 90 degrees)")
     max_rotation_deg: float = _f(180.0, "largest random rotation, degrees")
-    zoom: float = _f(0.8, "smallest random zoom factor (1.0 disables zoom)")
+    zoom: float = _f(1.0, "smallest random zoom factor (1.0 disables zoom)")
     flip: bool = _f(True, "random horizontal and vertical flips")
     num_workers: int = _f(0, "grain worker processes (0: load in the main process)")
     # model and optimisation
     network: str = _f("cbam-aspp-squeezenet", "squeezenet, cbam-squeezenet or cbam-aspp-squeezenet")
     head: str = _f("regression", "regression (cos/sin 2θ maps) or classification (19 angle classes)")
     loss: str = _f("mse", "mse (the authors') or smooth_l1 (GR-ConvNet's)")
-    batch_size: int = _f(8, "global batch size (split over the devices)")
-    epochs: int = _f(20, "epochs to train")
-    batches_per_epoch: int = _f(100, "training batches per epoch")
+    batch_size: int = _f(4, "global batch size (split over the devices)")
+    epochs: int = _f(10, "epochs to train")
+    batches_per_epoch: int = _f(130, "training batches per epoch")
     val_batches: int = _f(50, "validation batches per epoch at most")
-    lr: float = _f(2e-3, "peak learning rate (Adam)")
+    lr: float = _f(3e-3, "peak learning rate (Adam)")
     lr_schedule: str = _f("cosine", "constant or cosine (warm-up then cosine decay to 1% of --lr)")
     warmup_steps: int = _f(50, "linear warm-up steps for the cosine schedule")
     weight_decay: float = _f(0.0, "decoupled weight decay (AdamW) when > 0")
-    top_k: int = _f(5, "k of the top-k accuracy")
+    top_k: int = _f(5, "k of the top-k accuracy: grasps decoded per image (also for the per-object metrics)")
     seed: int = _f(0, "seed for initialisation, split and augmentation")
     num_devices: int | None = _f(None, "devices in the data-parallel mesh (default: all)")
+    # transfer (jaxgrasp.transfer: presets backbone, head, none, all, or regular expressions over parameter
+    # paths inside their collection, such as fire2/squeeze/conv/kernel; 'fire2' selects all of fire2)
+    init: str | None = _f(None, "checkpoint directory to start from (from train.pretrain or train.import_torch; "
+                                "its best step, else its latest); none: a fresh init")
+    freeze: tuple[str, ...] = _f((), "parameters (and BatchNorm statistics) not to train: presets or patterns; "
+                                     "frozen BatchNorms use their running statistics", nargs="+")
+    reinit: tuple[str, ...] = _f((), "leaves of --init not to load but to initialise afresh: presets or patterns",
+                                 nargs="+")
+    unfreeze_after: int | None = _f(None, "after this many epochs the --freeze parameters train too (fresh Adam "
+                                          "state; BatchNorms back on batch statistics); none: never")
     # output
     outdir: str = _f("checkpoints", "where checkpoints go")
     ckpt_name: str = _f("cornell.ckpt", "checkpoint directory name under --outdir")
@@ -91,6 +102,20 @@ class TrainConfig:
             raise ValueError(f"--dataset {self.dataset} needs --dataset-path")
         if self.crop not in ("centre", "label-centre"):
             raise ValueError(f"--crop must be centre or label-centre, got {self.crop!r}")
+        if isinstance(self.freeze, str) or isinstance(self.reinit, str):
+            raise ValueError("freeze and reinit are tuples of patterns, not one string")
+        from jaxgrasp.transfer import expand_patterns  # checks presets and regular expressions
+
+        for flag, patterns in (("--freeze", self.freeze), ("--reinit", self.reinit)):
+            try:
+                expand_patterns(patterns)
+            except ValueError as exc:
+                raise ValueError(f"{flag}: {exc}") from None
+        if self.unfreeze_after is not None:
+            if self.unfreeze_after < 0:
+                raise ValueError(f"--unfreeze-after must be >= 0 epochs, got {self.unfreeze_after}")
+            if not expand_patterns(self.freeze):
+                raise ValueError("--unfreeze-after needs --freeze: nothing is frozen to unfreeze")
         return self
 
 
@@ -98,13 +123,17 @@ def _is_bool(tp) -> bool:
     return tp is bool or tp == "bool"
 
 
-def add_flags(parser: argparse.ArgumentParser, cls=TrainConfig, defaults: dict | None = None) -> None:
-    """One `--kebab-case` flag per field; booleans get `--x/--no-x`."""
+def add_flags(parser: argparse.ArgumentParser, cls=TrainConfig, defaults: dict | None = None,
+              default_notes: dict | None = None) -> None:
+    """One `--kebab-case` flag per field; booleans get `--x/--no-x`. `defaults` replaces field defaults;
+    `default_notes` replaces the '(default: ...)' text of a field's help."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         flag = "--" + f.name.replace("_", "-")
         default = (defaults or {}).get(f.name, f.default)
-        help_text = (f.metadata.get("help", "") + f" (default: {default})").replace("%", "%%")
+        note = (default_notes or {}).get(f.name)
+        shown = (" ".join(default) or "none") if isinstance(default, tuple) else default
+        help_text = (f.metadata.get("help", "") + f" (default: {note or shown})").replace("%", "%%")
         tp = hints[f.name]
         if _is_bool(tp):
             parser.add_argument(flag, default=default, action=argparse.BooleanOptionalAction, help=help_text)
@@ -125,4 +154,5 @@ def _none_or(conv):
 
 def from_args(args: argparse.Namespace, cls=TrainConfig) -> TrainConfig:
     values = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)}
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
     return cls(**values).validate()

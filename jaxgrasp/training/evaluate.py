@@ -1,7 +1,30 @@
-"""Validation: the jit forward, host decoding into grasps, and the rectangle metric per image.
+"""Validation: the jit forward, host decoding into grasps, and the rectangle metric per image and per object.
 
 Kept separate from the train step so that `train.evaluate`, the training loop and the benchmarks score
 predictions one way.
+
+Each image's maps are decoded into at most k = `top_k` grasps: local maxima of the smoothed quality map at
+least `min_distance` pixels apart, best first (`jaxgrasp.decode`). Image metrics, on every data set:
+
+- `val_accuracy` (single-grasp top-1): the best grasp satisfies the rectangle metric against some true
+  rectangle of the image (any object);
+- `val_top{k}_accuracy`: one of the k grasps does.
+
+Object metrics, on images whose rectangles carry object ids (batches' 'object_ids' (B, K), -1 padding; e.g.
+`--synthetic-multi`), where the objects of an image are its distinct ids >= 0 among its listed rectangles:
+
+- each decoded grasp is attributed to one object: the one owning the true rectangle whose centre is nearest
+  to the grasp centre (ties: the lower id). An object's top-1 grasp is the best-ranked grasp attributed to
+  it; an object with none attributed has no top-1 grasp (a failure);
+- `val_object_accuracy` (top-1 per object): the fraction of objects whose top-1 grasp satisfies the
+  rectangle metric against that object's rectangles;
+- `val_object_top{k}_accuracy`: the fraction of objects for which one of the image's k grasps (attributed
+  to it or not) satisfies the rectangle metric against that object's rectangles;
+- `val_scene_accuracy` / `val_scene_top{k}_accuracy` (image level): the fraction of images in which every
+  object is grasped in that sense (top-1 per object / top-k).
+
+With k smaller than the number of objects, top-1 per object cannot reach 1: k also bounds how many objects
+one image can have grasped.
 """
 
 from __future__ import annotations
@@ -24,7 +47,8 @@ def decode_distance(input_size: int, crop_size: int | None) -> int:
 
 def score_batch(maps: dict, batch: dict, *, top_k: int = 5, min_distance: int = 20,
                 keep_images: bool = False) -> list[dict]:
-    """Per-image records: predicted grasps and whether the top-1 / any of the top-k is correct.
+    """Per-image records: predicted grasps and whether the top-1 / any of the top-k is correct, plus
+    'objects' (`score_objects`) where the image's rectangles carry object ids.
 
     Padding rows (`valid` False) and images without ground truth are left out: they cannot be scored.
     `keep_images` adds the input, the true rectangles and the smoothed maps, for figures.
@@ -41,6 +65,10 @@ def score_batch(maps: dict, batch: dict, *, top_k: int = 5, min_distance: int = 
         grasps = decode_maps(one, max_grasps=top_k, min_distance=min_distance)
         correct = [grasp_correct(g, truths) for g in grasps]
         record = _figure_row(one, batch["image"][i], truths) if keep_images else {}
+        if "object_ids" in batch:
+            ids = np.asarray(batch["object_ids"][i][:n_true])
+            if (ids >= 0).any():
+                record["objects"] = score_objects(grasps, truths, ids)
         record.update({
             "index": int(batch["index"][i]) if "index" in batch else i,
             "grasps": grasps,
@@ -50,6 +78,45 @@ def score_batch(maps: dict, batch: dict, *, top_k: int = 5, min_distance: int = 
         })
         records.append(record)
     return records
+
+
+def score_objects(grasps: list, truths: np.ndarray, object_ids: np.ndarray) -> dict:
+    """Per object of one image (ids >= 0, ascending): whether its top-1 grasp and whether any grasp is
+    correct against its rectangles (module docstring); `assigned` is the object index of each grasp."""
+    truths = np.asarray(truths, np.float64).reshape(-1, 4, 2)
+    object_ids = np.asarray(object_ids).reshape(-1)
+    labelled = object_ids >= 0
+    ids = np.unique(object_ids[labelled])
+    centres, owners = truths[labelled].mean(axis=1), object_ids[labelled]
+    assigned = []
+    for g in grasps:
+        dist = np.hypot(centres[:, 0] - g.x, centres[:, 1] - g.y)
+        nearest = np.flatnonzero(dist == dist.min())
+        assigned.append(int(np.searchsorted(ids, owners[nearest].min())))
+    top1, topk = [], []
+    for o, oid in enumerate(ids):
+        own = truths[object_ids == oid]
+        mine = [g for g, a in zip(grasps, assigned) if a == o]
+        top1.append(bool(mine) and grasp_correct(mine[0], own))
+        topk.append(any(grasp_correct(g, own) for g in grasps))
+    return {"ids": [int(v) for v in ids], "top1": top1, "topk": topk, "assigned": assigned}
+
+
+def object_metrics(records: list[dict], top_k: int) -> dict:
+    """The object- and scene-level metrics of the module docstring over the records that have objects
+    (empty when none has)."""
+    scored = [r["objects"] for r in records if "objects" in r]
+    if not scored:
+        return {}
+    top1 = [v for s in scored for v in s["top1"]]
+    topk = [v for s in scored for v in s["topk"]]
+    return {
+        "val_object_accuracy": float(np.mean(top1)),
+        f"val_object_top{top_k}_accuracy": float(np.mean(topk)),
+        "val_scene_accuracy": float(np.mean([all(s["top1"]) for s in scored])),
+        f"val_scene_top{top_k}_accuracy": float(np.mean([all(s["topk"]) for s in scored])),
+        "val_objects": len(top1),
+    }
 
 
 def _figure_row(maps: dict, image: np.ndarray, truths: np.ndarray) -> dict:
@@ -67,7 +134,8 @@ def _figure_row(maps: dict, image: np.ndarray, truths: np.ndarray) -> dict:
 def evaluate(eval_step: Callable, variables: dict, batches: Iterable[dict], put: Callable, *,
              top_k: int = 5, min_distance: int = 20, max_batches: int | None = None,
              keep_images: int = 0) -> tuple[dict, list[dict]]:
-    """Mean losses, top-1 / top-k accuracy and images/s over `batches` (at most `max_batches`).
+    """Mean losses, top-1 / top-k accuracy (and the object metrics where the data has object ids) and
+    images/s over `batches` (at most `max_batches`).
 
     The records of about the first `keep_images` images also carry what `figures.prediction_figure` draws.
     """
@@ -91,6 +159,7 @@ def evaluate(eval_step: Callable, variables: dict, batches: Iterable[dict], put:
     metrics = {f"val_{k}": float(np.mean(v)) for k, v in losses.items()}
     metrics["val_accuracy"] = float(np.mean([r["top1"] for r in records]))
     metrics[f"val_top{top_k}_accuracy"] = float(np.mean([r["topk"] for r in records]))
+    metrics.update(object_metrics(records, top_k))
     metrics["val_images"] = len(records)
     metrics["val_images_per_s"] = images / max(seconds, 1e-9)
     return metrics, records

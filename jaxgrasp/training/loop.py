@@ -1,8 +1,15 @@
 """The one training loop: data, model, optimiser, epochs of jit steps, validation, checkpoints, logs.
 
-`fit(config)` is what `train.pretrain` (and later `train.finetune`) call; everything a run produces goes
-under `config.ckpt_dir` (checkpoints) and `config.log_dir` (metrics.jsonl, TensorBoard events, curves.png,
+`fit(config)` is what `train.pretrain` and `train.finetune` call; everything a run produces goes under
+`config.ckpt_dir` (checkpoints) and `config.log_dir` (metrics.jsonl, TensorBoard events, curves.png,
 split.json).
+
+Transfer (`config.init`, `freeze`, `reinit`, `unfreeze_after`; see `jaxgrasp.transfer`): the variables start
+as a fresh init into which the `--init` checkpoint's leaves are loaded (except `--reinit`); frozen leaves get
+zero updates from a `multi_transform` optimiser and are returned unchanged by the step, and their BatchNorms
+run on running statistics through the model's static `frozen_bn`. Unfreezing switches to a second compiled
+step (plain model, thawed optimiser) at epoch `unfreeze_after`; the optimiser state keeps one structure
+throughout, so `--resume` restores it in either phase.
 """
 
 from __future__ import annotations
@@ -18,7 +25,7 @@ import jax
 import numpy as np
 import optax
 
-from jaxgrasp import models
+from jaxgrasp import models, transfer
 from jaxgrasp.checkpoint import CheckpointStore
 from jaxgrasp.data.pipeline import make_loader
 from jaxgrasp.training.config import TrainConfig
@@ -49,18 +56,44 @@ class RunResult:
 
 
 # ------------------------------------------------------------------------------------------------ model
-def make_optimizer(config: TrainConfig, total_steps: int) -> optax.GradientTransformation:
+def _schedule(config: TrainConfig, total_steps: int):
     if config.lr_schedule == "constant":
-        lr = config.lr
-    elif config.lr_schedule == "cosine":
+        return config.lr
+    if config.lr_schedule == "cosine":
         warmup = min(config.warmup_steps, max(total_steps // 4, 1))
-        lr = optax.warmup_cosine_decay_schedule(0.0, config.lr, warmup, max(total_steps, warmup + 1),
-                                                end_value=config.lr * 0.01)
-    else:
-        raise ValueError(f"--lr-schedule must be constant or cosine, got {config.lr_schedule!r}")
+        return optax.warmup_cosine_decay_schedule(0.0, config.lr, warmup, max(total_steps, warmup + 1),
+                                                  end_value=config.lr * 0.01)
+    raise ValueError(f"--lr-schedule must be constant or cosine, got {config.lr_schedule!r}")
+
+
+def _adam(config: TrainConfig, lr) -> optax.GradientTransformation:
     if config.weight_decay > 0:
         return optax.adamw(lr, weight_decay=config.weight_decay)
     return optax.adam(lr)
+
+
+def make_optimizer(config: TrainConfig, total_steps: int, labels: dict | None = None, *,
+                   thawed: bool = False) -> optax.GradientTransformation:
+    """Adam(W) on the run's schedule. With a label tree (`jaxgrasp.transfer.param_labels`) frozen leaves get
+    zero updates; thawing leaves get zero updates too unless `thawed`, then Adam from a fresh state on the
+    schedule shifted to start at epoch `unfreeze_after` (its value there, not a restart)."""
+    lr = _schedule(config, total_steps)
+    tx = _adam(config, lr)
+    if labels is None:
+        return tx
+    thaw_step = (config.unfreeze_after or 0) * config.batches_per_epoch
+    thaw_tx = _adam(config, lr if not callable(lr) else (lambda count: lr(count + thaw_step)))
+    return transfer.masked_optimizer(tx, labels, thaw_tx=thaw_tx, thawed=thawed)
+
+
+def build_model(config: TrainConfig, init_network: dict | None = None) -> models.GraspSqueezeNet:
+    """The run's network: `config.network` with `config`'s input channels and head. When `init_network` (the
+    `--init` checkpoint's spec) names the same network, its other options (CBAM reduction, ASPP rates,
+    placement and width) are kept, so the pretrained leaves fit."""
+    if init_network is not None and init_network["name"] == config.network:
+        options = {**dict(init_network.get("options", {})), "in_channels": config.in_channels, "head": config.head}
+        return models.build(config.network, **options)
+    return models.build(config.network, in_channels=config.in_channels, head=config.head)
 
 
 # ------------------------------------------------------------------------------------------------- loop
@@ -75,11 +108,24 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
     if config.batch_size % n_dev:
         raise ValueError(f"--batch-size {config.batch_size} does not split over {n_dev} devices")
 
-    model = models.build(config.network, in_channels=config.in_channels, head=config.head)
+    resuming = config.resume and _latest_step(config.ckpt_dir) is not None
+    model = build_model(config, transfer.read_network(config.init) if config.init else None)
     spec = models.describe(model)
     variables = models.init_variables(model, jax.random.key(config.seed), (config.input_size, config.input_size))
+    if config.init and not resuming:  # a resumed run restores its own variables below
+        variables, report = transfer.load_pretrained(config.init, variables, dont_load=config.reinit)
+        say(report.summary())
+    freeze = transfer.expand_patterns(config.freeze)
+    thaw = config.unfreeze_after is not None
+    labels = transfer.param_labels(variables["params"], freeze, thaw=thaw) if freeze else None
+    frozen_model = model.clone(frozen_bn=transfer.frozen_batchnorm(variables, freeze)) if freeze else model
+    if labels is not None:
+        frozen_count = sum(not t for t in jax.tree_util.tree_leaves(transfer.trainable_mask(labels)))
+        say(f"frozen: {frozen_count} of {len(jax.tree_util.tree_leaves(labels))} parameter leaves and the "
+            f"BatchNorms of {', '.join(frozen_model.frozen_bn) or 'none'}"
+            + (f" (until epoch {config.unfreeze_after})" if thaw else ""))
     total_steps = config.epochs * config.batches_per_epoch
-    tx = make_optimizer(config, total_steps)
+    tx = make_optimizer(config, total_steps, labels)
     state = create_state(variables, tx, config.seed)
 
     store = CheckpointStore(config.ckpt_dir, keep_best=config.keep_best)
@@ -91,7 +137,7 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
     val_loader = make_loader(reader, val_idx, pcfg, train=False)
 
     first_epoch = 0
-    if config.resume and store.latest_step() is not None:
+    if resuming:
         step = store.latest_step()
         state = state.replace(**store.restore_variables(state.variables, step))
         state = state.with_train_items(store.restore_train(state.train_items(), step))
@@ -102,9 +148,27 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
         say(f"resumed {config.ckpt_dir} at step {step} (epoch {first_epoch})")
 
     state = put_replicated(state, mesh)
-    train_step = make_train_step(model, tx, mesh, loss_kind=config.loss)
+    train_steps: dict[bool, object] = {}
+
+    def train_step_for(epoch: int):
+        """Frozen phase: the model with frozen BatchNorms, the static trainable mask and the optimiser that
+        holds the thawing group; from epoch `unfreeze_after` (or with nothing frozen) the plain model and the
+        thawed optimiser (same opt_state tree). Each is compiled once."""
+        thawed = labels is None or (thaw and epoch >= config.unfreeze_after)
+        if thawed not in train_steps:
+            if thawed:
+                thawed_tx = tx if labels is None else make_optimizer(config, total_steps, labels, thawed=True)
+                train_steps[thawed] = make_train_step(model, thawed_tx, mesh, loss_kind=config.loss)
+            else:
+                train_steps[thawed] = make_train_step(frozen_model, tx, mesh, loss_kind=config.loss,
+                                                      trainable=transfer.trainable_mask(labels))
+            if thawed and labels is not None:
+                say(f"epoch {epoch + 1}: the frozen parameters and BatchNorms train from now on")
+        return train_steps[thawed]
+
     eval_step = make_eval_step(model, mesh, loss_kind=config.loss)
-    say(f"training {config.network} on {len(train_idx)} samples, validating on {len(val_idx)} "
+    origin = f" from {config.init}" if config.init else ""
+    say(f"training {config.network}{origin} on {len(train_idx)} samples, validating on {len(val_idx)} "
         f"({config.dataset}, {config.input_size}px, {n_dev} device(s)); checkpoints -> {config.ckpt_dir}")
 
     row: dict = {}
@@ -114,6 +178,7 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
             losses = []
             bar = _progress(config, epoch)
             epoch_start = time.perf_counter()
+            train_step = train_step_for(epoch)
             for _ in range(config.batches_per_epoch):
                 batch = next(train_iter)
                 state, metrics = train_step(state, put_batch(batch, mesh))
@@ -162,11 +227,15 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
 
 
 def _lr_at(config: TrainConfig, total_steps: int, step: int) -> float:
-    if config.lr_schedule == "constant":
-        return config.lr
-    warmup = min(config.warmup_steps, max(total_steps // 4, 1))
-    return optax.warmup_cosine_decay_schedule(0.0, config.lr, warmup, max(total_steps, warmup + 1),
-                                              end_value=config.lr * 0.01)(step)
+    lr = _schedule(config, total_steps)
+    return lr(step) if callable(lr) else lr
+
+
+def _latest_step(ckpt_dir: pathlib.Path) -> int | None:
+    if not ckpt_dir.is_dir():
+        return None
+    with CheckpointStore(ckpt_dir, read_only=True) as store:
+        return store.latest_step()
 
 
 def _progress(config: TrainConfig, epoch: int):

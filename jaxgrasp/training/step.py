@@ -8,10 +8,11 @@ equals the single-device one up to float reassociation.
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable
 
 import flax.linen as nn
 import jax
+import jax.numpy as jnp
 import numpy as np
 import optax
 from jax.sharding import Mesh
@@ -28,8 +29,22 @@ def _targets(batch: dict) -> dict:
 
 
 def make_train_step(model: nn.Module, tx: optax.GradientTransformation, mesh: Mesh, *,
-                    loss_kind: str = "mse") -> Callable[[TrainState, dict], tuple[TrainState, dict]]:
-    """`train_step(state, batch) -> (state, metrics)`, jitted with the state buffers donated."""
+                    loss_kind: str = "mse", trainable: Any = None
+                    ) -> Callable[[TrainState, dict], tuple[TrainState, dict]]:
+    """`train_step(state, batch) -> (state, metrics)`, jitted with the state buffers donated.
+
+    `trainable` (optional, static): a tree of Python bools shaped like the params. False leaves are frozen:
+    their gradients are replaced by zeros before `tx` (so XLA drops the backward pass that only they need),
+    they are returned as they came in, bit for bit, and `grad_norm` covers the trainable leaves only. Pair it
+    with an optimiser that gives them zero updates (`jaxgrasp.transfer.masked_optimizer`) and a model whose
+    `frozen_bn` covers their BatchNorms (`jaxgrasp.transfer.frozen_batchnorm`), which the model, a static
+    part of this closure, applies.
+    """
+
+    def keep(tree_new, tree_old):
+        if trainable is None:
+            return tree_new
+        return jax.tree_util.tree_map(lambda new, old, t: new if t else old, tree_new, tree_old, trainable)
 
     def train_step(state: TrainState, batch: dict) -> tuple[TrainState, dict]:
         def loss_fn(params):
@@ -39,8 +54,10 @@ def make_train_step(model: nn.Module, tx: optax.GradientTransformation, mesh: Me
             return total, (terms, updates["batch_stats"])
 
         (loss, (terms, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        if trainable is not None:
+            grads = keep(grads, jax.tree_util.tree_map(jnp.zeros_like, grads))
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
+        params = keep(optax.apply_updates(state.params, updates), state.params)
         new_state = state.replace(params=params, batch_stats=batch_stats, opt_state=opt_state,
                                   step=state.step + 1, rng=jax.random.fold_in(state.rng, state.step))
         metrics = {"loss": loss, **{f"loss_{k}": v for k, v in terms.items()},

@@ -1,0 +1,206 @@
+"""jaxgrasp.transfer on in-memory trees: patterns and presets, loading, freeze labels, the masked optimiser,
+frozen BatchNorm. No training here (tests/test_finetune.py trains)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from jaxgrasp import models, transfer
+from jaxgrasp.training.config import TrainConfig
+
+NAMES = ("squeezenet", "cbam-squeezenet", "cbam-aspp-squeezenet")
+BACKBONE = {"stem", "fire2", "fire3", "fire4", "fire5", "fire6", "fire7", "fire8", "fire9"}
+HEAD = {"conv10", "pos_output", "cos_output", "sin_output", "width_output"}
+
+
+def _tops(paths):
+    return {p.split("/")[1] for p in paths}
+
+
+def _random(name, seed, **options):
+    return jax.device_get(models.random_variables(models.build(name, **options), seed))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_presets_select_the_right_modules_on_all_three_networks(name):
+    variables = models.abstract_variables(models.build(name))
+    cbam = {"cbam1", "cbam2"} if "cbam" in name else set()
+    aspp = {"aspp"} if "aspp" in name else set()
+    backbone, head = transfer.select(variables, "backbone"), transfer.select(variables, "head")
+    assert _tops(backbone) == BACKBONE | cbam
+    assert _tops(head) == HEAD | aspp
+    everything = list(transfer.flatten(variables))
+    assert sorted(backbone + head) == sorted(everything)  # a partition
+    assert transfer.select(variables, "all") == everything
+    assert transfer.select(variables, "none") == [] == transfer.select(variables, ())
+    # the class head's angle_output is head too
+    class_vars = models.abstract_variables(models.build(name, head="classification"))
+    assert "angle_output" in _tops(transfer.select(class_vars, "head"))
+    assert any(p.startswith("batch_stats/fire2/") for p in backbone)
+
+
+def test_patterns_match_whole_path_parts_and_may_name_a_collection():
+    tree = {"params": {"fire2": {"k": np.zeros(1)}, "fire20": {"k": np.zeros(1)}, "stem": {"conv": {
+        "kernel": np.zeros(1), "bias": np.zeros(1)}, "bn": {"scale": np.zeros(1)}}},
+        "batch_stats": {"stem": {"bn": {"mean": np.zeros(1), "var": np.zeros(1)}}}}
+    assert transfer.select(tree, "fire2") == ["params/fire2/k"]
+    assert transfer.select(tree, "fire2.*") == ["params/fire2/k", "params/fire20/k"]
+    assert transfer.select(tree, ".*/kernel") == ["params/stem/conv/kernel"]
+    assert transfer.select(tree, "stem/bn") == ["batch_stats/stem/bn/mean", "batch_stats/stem/bn/var",
+                                                "params/stem/bn/scale"]
+    assert transfer.select(tree, "batch_stats/.*") == ["batch_stats/stem/bn/mean", "batch_stats/stem/bn/var"]
+    assert transfer.select(tree, ["params/stem", "fire20"]) == ["params/fire20/k", "params/stem/bn/scale",
+                                                                "params/stem/conv/bias", "params/stem/conv/kernel"]
+    assert transfer.select(tree, "conv") == []  # not anchored anywhere but the start
+    with pytest.raises(transfer.TransferError, match=r"'fire\[2' is not a regular expression"):
+        transfer.expand_patterns(["fire[2"])
+
+
+def test_load_pretrained_copies_shared_leaves_and_reinitialises_the_head():
+    ckpt, fresh = _random("squeezenet", 1), _random("squeezenet", 2)
+    loaded, report = transfer.load_pretrained(ckpt, fresh, dont_load=["head"])
+    got, src, new = transfer.flatten(loaded), transfer.flatten(ckpt), transfer.flatten(fresh)
+    assert _tops(report.loaded) == BACKBONE and _tops(report.not_loaded) == HEAD
+    assert set(report.reinitialised) == set(report.not_loaded) and not report.absent and not report.left_out
+    for path in report.loaded:
+        np.testing.assert_array_equal(got[path], src[path])
+    for path in report.not_loaded:
+        np.testing.assert_array_equal(got[path], new[path])
+        assert not np.array_equal(got[path], src[path]), path  # the re-initialised head is not the checkpoint's
+    assert "loaded 150 leaves" in report.summary()  # 160 less 5 head convs x (kernel, bias)
+
+
+def test_authors_squeezenet_into_cbam_aspp_reinitialises_cbam_and_aspp_and_the_reverse_leaves_them_out():
+    squeeze, full = _random("squeezenet", 1), _random("cbam-aspp-squeezenet", 2)
+    loaded, report = transfer.load_pretrained(squeeze, full)
+    assert _tops(report.absent) == {"cbam1", "cbam2", "aspp"} and not report.left_out
+    assert set(report.loaded) == set(transfer.flatten(squeeze))
+    np.testing.assert_array_equal(loaded["params"]["cbam1"]["channel"]["fc1"]["kernel"],
+                                  full["params"]["cbam1"]["channel"]["fc1"]["kernel"])
+    _, back = transfer.load_pretrained(full, squeeze)
+    assert _tops(back.left_out) == {"cbam1", "cbam2", "aspp"} and not back.absent
+
+
+def test_a_misshaped_leaf_fails_with_its_path_unless_it_is_reinitialised():
+    depth, rgbd = _random("squeezenet", 1), _random("squeezenet", 2, in_channels=4)
+    with pytest.raises(transfer.TransferError, match=r"'params/stem/conv/kernel' has shape \(3, 3, 1, 48\) in the "
+                                                      r"checkpoint, the network expects \(3, 3, 4, 48\)"):
+        transfer.load_pretrained(depth, rgbd)
+    loaded, report = transfer.load_pretrained(depth, rgbd, dont_load="stem/conv/kernel")
+    assert report.not_loaded == ("params/stem/conv/kernel",)
+    assert loaded["params"]["stem"]["conv"]["kernel"].shape == (3, 3, 4, 48)
+
+
+def test_load_pretrained_reads_an_import_torch_checkpoint(tmp_path):
+    from jaxgrasp.torch.convert import jax_to_torch
+    from jaxgrasp.torch.importer import import_state_dict
+    import torch
+
+    source = _random("squeezenet", 3)
+    torch.save(jax_to_torch(source, "squeezenet"), tmp_path / "weights.pt")
+    import_state_dict(tmp_path / "weights.pt", "squeezenet", tmp_path / "imported", check_size=32)
+    assert transfer.read_network(tmp_path / "imported")["name"] == "squeezenet"
+    target = _random("cbam-aspp-squeezenet", 4)
+    loaded, report = transfer.load_pretrained(tmp_path / "imported", target, dont_load="head")
+    assert _tops(report.loaded) == BACKBONE and _tops(report.absent) == {"cbam1", "cbam2", "aspp"}
+    np.testing.assert_array_equal(loaded["batch_stats"]["fire5"]["expand_3x3"]["bn"]["var"],
+                                  source["batch_stats"]["fire5"]["expand_3x3"]["bn"]["var"])
+
+
+def test_frozen_leaves_get_exact_zero_updates_and_no_adam_state():
+    params = _random("squeezenet", 5)["params"]
+    labels = transfer.param_labels(params, "backbone")
+    tx = transfer.masked_optimizer(optax.adam(0.1), labels)
+    state = tx.init(params)
+    grads = jax.tree_util.tree_map(lambda p: jnp.ones_like(p), params)
+    updates, state = tx.update(grads, state, params)
+    for path, u in transfer.flatten({"params": updates}).items():
+        frozen = path.split("/")[1] in BACKBONE
+        assert (np.all(np.asarray(u) == 0) if frozen else np.all(np.abs(np.asarray(u)) > 0.05)), path
+    stored = sum(int(np.size(x)) for x in jax.tree_util.tree_leaves(state))
+    head = sum(int(np.size(x)) for m in HEAD for x in jax.tree_util.tree_leaves(params[m]))
+    assert stored == 2 * head + 1  # Adam's mu and nu for the head only, plus its count
+    assert transfer.masked_optimizer(optax.adam(0.1), transfer.param_labels(params, "none")) is not None
+    plain = optax.adam(0.1)
+    assert transfer.masked_optimizer(plain, transfer.param_labels(params, ())) is plain  # no wrapper, same tree
+
+
+def test_thawing_leaves_stay_put_until_thawed_then_train_from_fresh_state():
+    params = {"a": jnp.ones(3), "b": jnp.ones(3)}
+    labels = transfer.param_labels(params, "b", thaw=True)
+    assert labels == {"a": "trainable", "b": "thawing"}
+    held = transfer.masked_optimizer(optax.adam(0.1), labels)
+    thawed = transfer.masked_optimizer(optax.adam(0.1), labels, thawed=True)
+    state = held.init(params)
+    assert jax.tree_util.tree_structure(state) == jax.tree_util.tree_structure(thawed.init(params))
+    grads = {"a": jnp.ones(3), "b": jnp.ones(3)}
+    seen = []
+    for step in range(4):
+        updates, state = (held if step < 2 else thawed).update(grads, state, params)
+        seen.append(float(jnp.abs(updates["b"]).max()))
+        assert float(jnp.abs(updates["a"]).max()) == pytest.approx(0.1, rel=1e-3)
+    assert seen[:2] == [0.0, 0.0]
+    assert seen[2] == pytest.approx(0.1, rel=1e-3)  # Adam's first step size: its state started at the thaw
+
+
+def test_frozen_batchnorm_runs_on_running_statistics_and_keeps_them():
+    model = models.build("squeezenet")
+    variables = _random("squeezenet", 6)
+    assert transfer.frozen_batchnorm(variables, "backbone") == tuple(sorted(BACKBONE))
+    frozen_bn = transfer.frozen_batchnorm(variables, ["stem", "fire[2-8]"])  # fire9's BNs stay in training
+    assert frozen_bn == ("fire2", "fire3", "fire4", "fire5", "fire6", "fire7", "fire8", "stem")
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(2, 16, 16, 1)), jnp.float32)
+
+    def train_forward(net):
+        return jax.jit(lambda v, inp: net.apply(v, inp, train=True, mutable=["batch_stats"]))(variables, x)
+
+    _, new = train_forward(model.clone(frozen_bn=frozen_bn))
+    old, new = transfer.flatten({"batch_stats": variables["batch_stats"]}), transfer.flatten(new)
+    for path in old:
+        same = np.array_equal(np.asarray(old[path]), np.asarray(new[path]))
+        assert same == (path.split("/")[1] != "fire9"), path
+    # every BN frozen: train mode computes what eval mode does
+    train_out, _ = train_forward(model.clone(frozen_bn=transfer.frozen_batchnorm(variables, "all")))
+    eval_out = jax.jit(lambda v, inp: model.apply(v, inp, train=False))(variables, x)
+    for key in eval_out:
+        np.testing.assert_allclose(np.asarray(train_out[key]), np.asarray(eval_out[key]), rtol=0, atol=1e-6)
+
+
+def test_frozen_bn_is_a_training_setting_outside_the_network_spec():
+    model = models.build("cbam-aspp-squeezenet")
+    frozen = model.clone(frozen_bn=("stem", "fire[2-9]"))
+    assert models.describe(frozen) == models.describe(model)
+    assert models.build(**models.describe(frozen)).frozen_bn == ()
+    assert models.describe(models.build(**models.describe(frozen))) == models.describe(model)
+    with pytest.raises(ValueError, match="frozen_bn"):
+        jax.eval_shape(lambda: model.clone(frozen_bn=("fire[2",)).init(
+            jax.random.key(0), jnp.zeros((1, 32, 32, 1))))
+
+
+def test_a_half_frozen_batchnorm_is_refused():
+    variables = models.abstract_variables(models.build("squeezenet"))
+    with pytest.raises(transfer.TransferError, match="'stem/bn'"):
+        transfer.frozen_batchnorm(variables, "batch_stats/stem/bn/mean")
+    assert transfer.frozen_batchnorm(variables, ".*/kernel") == ()  # freezing convs only leaves BNs alone
+
+
+def test_config_checks_patterns_and_unfreeze_after():
+    with pytest.raises(ValueError, match="--freeze: pattern 'fire\\[' is not"):
+        TrainConfig(freeze=("fire[",)).validate()
+    with pytest.raises(ValueError, match="--unfreeze-after needs --freeze"):
+        TrainConfig(unfreeze_after=2).validate()
+    TrainConfig(freeze=("backbone",), reinit=("head", ".*/bn"), unfreeze_after=0).validate()
+
+
+def test_leaf_rows_and_relative_change():
+    before, after = _random("squeezenet", 1), _random("squeezenet", 1)
+    after["params"]["conv10"]["kernel"] = after["params"]["conv10"]["kernel"] * 2.0
+    rows = transfer.leaf_rows(before, "backbone")
+    assert sum(r.count for r in rows if r.path.startswith("params/")) == 209_176
+    assert {r.status for r in rows if r.path.startswith("params/stem")} == {"frozen"}
+    assert "trainable: " in transfer.rows_text(rows)
+    change = {c["subtree"]: c for c in transfer.relative_change(before, after)}
+    assert change["params/stem"]["unchanged"] and change["params/stem"]["relative_change"] == 0.0
+    assert not change["params/conv10"]["unchanged"] and 0 < change["params/conv10"]["relative_change"] < 1

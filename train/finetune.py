@@ -1,0 +1,82 @@
+"""Multi-object fine-tuning: `python -m train.finetune --init checkpoints/cornell.ckpt`.
+
+With no other argument it fine-tunes the --init checkpoint's network on the default small multi-object set
+(60 synthetic scenes of 3-6 objects, split 7:3 image-wise as in the paper, the split saved in the logs) with
+the backbone (stem, fires, CBAMs) frozen, BatchNorms included, and the head (conv10, ASPP, output convs)
+re-initialised, then writes:
+
+  <outdir>/multi.ckpt                      orbax checkpoints (`checkpoints/` by default)
+  <outdir>/multi.logs/metrics.jsonl        per epoch: losses, single-grasp and per-object accuracies
+  <outdir>/multi.logs/curves.png           loss and accuracy curves
+  <outdir>/multi.logs/predictions.png      predicted grasps on test scenes (the paper's Figure 11)
+  <outdir>/multi.logs/split.json           the 7:3 split
+
+and prints the metrics of the best checkpoint (see jaxgrasp.training.evaluate for their definitions).
+With a 0.7 split there is no third part: the 'val' split is the paper's test split, and the checkpoint kept
+as best is chosen on it (by single-grasp top-1 accuracy), so its figures are optimistic for that choice.
+
+--init takes a checkpoint directory from train.pretrain or train.import_torch (the authors' SqueezeNet);
+--init none trains from scratch. The network and head are the --init checkpoint's unless --network /
+--head are given; with another network, the leaves both nets share are loaded and the rest (e.g. CBAM and
+ASPP when starting from the authors' SqueezeNet) is initialised afresh and reported. --freeze, --reinit:
+presets backbone|head|none|all or regular expressions over parameter paths (jaxgrasp.transfer);
+--unfreeze-after N trains the frozen part too from epoch N + 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+
+from jaxgrasp.training.config import TrainConfig, add_flags, from_args
+
+FINETUNE_DEFAULTS = dict(
+    init="checkpoints/cornell.ckpt", dataset="synthetic", synthetic_multi=True, synthetic_count=60, split=0.7,
+    ckpt_name="multi.ckpt", freeze=("backbone",), reinit=("head",), network=None, head=None, top_k=10,
+)
+NOTES = {"network": "the --init checkpoint's network (cbam-aspp-squeezenet with --init none)",
+         "head": "the --init checkpoint's head (regression with --init none)"}
+
+
+def parse_config(argv=None) -> TrainConfig:
+    parser = argparse.ArgumentParser(prog="python -m train.finetune", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_flags(parser, defaults=FINETUNE_DEFAULTS, default_notes=NOTES)
+    args = parser.parse_args(argv)
+    if args.init is not None and not pathlib.Path(args.init).is_dir():
+        parser.error(f"--init {args.init}: no such checkpoint directory (write one with python -m train.pretrain "
+                     "or python -m train.import_torch, or pass --init none to train from scratch)")
+    if args.network is None or args.head is None:
+        spec = None
+        if args.init is not None:
+            from jaxgrasp.transfer import read_network
+
+            spec = read_network(args.init)
+        if args.network is None:
+            args.network = spec["name"] if spec else TrainConfig.network
+        if args.head is None:
+            args.head = spec.get("options", {}).get("head", TrainConfig.head) if spec else TrainConfig.head
+    return from_args(args)
+
+
+def main(argv=None):
+    config = parse_config(argv)
+    from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint, summary_line
+    from jaxgrasp.training.loop import fit  # after flag parsing, so --help stays instant
+
+    result = fit(config)
+    figure = result.log_dir / "predictions.png"
+    metrics = evaluate_checkpoint(result.ckpt_dir, step="best", split="val", figure=figure, figure_samples=6,
+                                  split_file=str(result.log_dir / "split.json"), progress=False)
+    (result.log_dir / "best_metrics.json").write_text(json.dumps(metrics, indent=1))
+    print(f"done in {result.seconds / 60:.1f} min, {result.train_images_per_s:.1f} training images/s")
+    print(f"best checkpoint (step {result.best_step}, chosen on the val = test split): "
+          + summary_line(metrics, config.top_k))
+    print(f"checkpoint: {result.ckpt_dir}\ncurves: {result.curves}\npredictions: {metrics['figure']}\n"
+          f"metrics: {result.log_dir / 'metrics.jsonl'}, {result.log_dir / 'best_metrics.json'}")
+    return result, metrics
+
+
+if __name__ == "__main__":
+    main()
