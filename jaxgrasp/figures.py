@@ -1,5 +1,6 @@
 """Figures people would rather look at than numbers: predicted and true grasps over the input, with the
-quality, angle and width maps beside them (the paper's Figure 10 / 11 layout). PNG via matplotlib (Agg)."""
+quality, angle and width maps beside them (the paper's Figure 10 / 11 layout), and loss/accuracy curves.
+PNG via matplotlib (Agg)."""
 
 from __future__ import annotations
 
@@ -63,11 +64,32 @@ def prediction_figure(rows: Sequence[dict], path: str | pathlib.Path, *, title: 
             fig.colorbar(im, ax=axes[r, c], fraction=0.046, pad=0.04)
         for ax in axes[r]:
             ax.set_xticks([]), ax.set_yticks([])
+    return _save(fig, path, title=title, dpi=90)
+
+
+def _save(fig, path, *, title: str, dpi: int) -> pathlib.Path:
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    fig.savefig(path, dpi=dpi)
+    _plt().close(fig)
     return path
+
+
+def plot_curves(rows: list[dict], path: pathlib.Path, *, title: str = "") -> pathlib.Path:
+    """Loss (train, validation) and validation accuracy per epoch, side by side."""
+    plt = _plt()
+    epochs = [r["epoch"] for r in rows]
+    fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(10, 4))
+    for key, label in (("train_loss", "train"), ("val_loss", "validation")):
+        if any(key in r for r in rows):
+            ax_loss.plot([r["epoch"] for r in rows if key in r], [r[key] for r in rows if key in r],
+                         marker="o", label=label)
+    ax_loss.set_xlabel("epoch"), ax_loss.set_ylabel("loss"), ax_loss.set_yscale("log"), ax_loss.legend()
+    for key in sorted({k for r in rows for k in r if k.startswith("val_") and k.endswith("accuracy")}):
+        ax_acc.plot(epochs, [r.get(key, float("nan")) for r in rows], marker="o", label=key[4:])
+    ax_acc.set_xlabel("epoch"), ax_acc.set_ylabel("rectangle-metric accuracy"), ax_acc.set_ylim(0, 1)
+    ax_acc.legend()
+    return _save(fig, path, title=title, dpi=100)

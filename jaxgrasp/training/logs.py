@@ -1,4 +1,5 @@
-"""Run logs: metrics per epoch as JSON lines, TensorBoard events with GG-CNN's tags, curves as PNG."""
+"""Run logs: metrics per epoch as JSON lines, TensorBoard events with GG-CNN's tags, curves as PNG
+(drawn by `jaxgrasp.figures.plot_curves`)."""
 
 from __future__ import annotations
 
@@ -36,32 +37,6 @@ class MetricsLog:
         self._tb.close()
 
     def plot(self, path: pathlib.Path | None = None, title: str = "") -> pathlib.Path:
+        from jaxgrasp.figures import plot_curves  # matplotlib only when a figure is drawn
+
         return plot_curves(self.rows, path or self.dir / "curves.png", title=title)
-
-
-def plot_curves(rows: list[dict], path: pathlib.Path, *, title: str = "") -> pathlib.Path:
-    """Loss (train, validation) and validation accuracy per epoch, side by side."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    epochs = [r["epoch"] for r in rows]
-    fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(10, 4))
-    for key, label in (("train_loss", "train"), ("val_loss", "validation")):
-        if any(key in r for r in rows):
-            ax_loss.plot([r["epoch"] for r in rows if key in r], [r[key] for r in rows if key in r],
-                         marker="o", label=label)
-    ax_loss.set_xlabel("epoch"), ax_loss.set_ylabel("loss"), ax_loss.set_yscale("log"), ax_loss.legend()
-    for key in sorted({k for r in rows for k in r if k.startswith("val_") and k.endswith("accuracy")}):
-        ax_acc.plot(epochs, [r.get(key, float("nan")) for r in rows], marker="o", label=key[4:])
-    ax_acc.set_xlabel("epoch"), ax_acc.set_ylabel("rectangle-metric accuracy"), ax_acc.set_ylim(0, 1)
-    ax_acc.legend()
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
