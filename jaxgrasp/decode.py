@@ -84,14 +84,13 @@ def decode_grasps(q, angle, width_px, max_grasps: int = 1, min_distance: int = 2
     return grasps
 
 
-def decode_maps(maps: dict, max_grasps: int = 1, min_distance: int = 20, threshold: float = 0.2,
-                width_scale: float = WIDTH_SCALE, exclude_border: bool = True) -> list[Grasp]:
-    """Grasps of one image's maps, keyed like render_grasp_maps ('quality', 'cos', 'sin', 'width').
+def grasp_maps(maps: dict, width_scale: float = WIDTH_SCALE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(quality, angle, width in px) of one image's network maps, smoothed as decoding sees them.
 
-    With 'angle_logits' (H, W, 19) in place of cos/sin, the angle at each pixel is the centre of the
-    best non-background class (argmax over classes 1..18; ties -> lowest class), not smoothed: a blurred
-    class angle would fall between classes and blur across the +-90 degree wrap. Quality and width are
-    smoothed as in `smooth_maps`.
+    Maps are keyed like render_grasp_maps ('quality', 'cos', 'sin', 'width'). With 'angle_logits' (H, W, 19)
+    in place of cos/sin, the angle at each pixel is the centre of the best non-background class (argmax over
+    classes 1..18; ties -> lowest class), not smoothed: a blurred class angle would fall between classes and
+    blur across the +-90 degree wrap. Quality and width are smoothed as in `smooth_maps`.
     """
     for key in ("quality", "width"):
         if key not in maps:
@@ -105,8 +104,14 @@ def decode_maps(maps: dict, max_grasps: int = 1, min_distance: int = 20, thresho
         q = _gaussian(_plane(maps["quality"], "quality"), Q_SIGMA)
         width_px = _gaussian(_plane(maps["width"], "width") * width_scale, WIDTH_SIGMA)
         angle = class_to_angle(np.argmax(logits[..., 1:], axis=-1) + 1)
-    elif "cos" in maps and "sin" in maps:
-        q, angle, width_px = smooth_maps(maps["quality"], maps["cos"], maps["sin"], maps["width"], width_scale)
-    else:
-        raise KeyError(f"decode_maps: maps need 'cos' and 'sin' or 'angle_logits' (have {sorted(maps)})")
+        return q, angle, width_px
+    if "cos" in maps and "sin" in maps:
+        return smooth_maps(maps["quality"], maps["cos"], maps["sin"], maps["width"], width_scale)
+    raise KeyError(f"decode_maps: maps need 'cos' and 'sin' or 'angle_logits' (have {sorted(maps)})")
+
+
+def decode_maps(maps: dict, max_grasps: int = 1, min_distance: int = 20, threshold: float = 0.2,
+                width_scale: float = WIDTH_SCALE, exclude_border: bool = True) -> list[Grasp]:
+    """Grasps of one image's maps (`grasp_maps` for the keys and the smoothing), best first."""
+    q, angle, width_px = grasp_maps(maps, width_scale)
     return decode_grasps(q, angle, width_px, max_grasps, min_distance, threshold, exclude_border)

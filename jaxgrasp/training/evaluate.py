@@ -35,7 +35,7 @@ from typing import Callable, Iterable
 import jax
 import numpy as np
 
-from jaxgrasp.decode import decode_maps, smooth_maps
+from jaxgrasp.decode import decode_maps, grasp_maps
 from jaxgrasp.grasp import grasp_correct
 
 
@@ -120,14 +120,7 @@ def object_metrics(records: list[dict], top_k: int) -> dict:
 
 
 def _figure_row(maps: dict, image: np.ndarray, truths: np.ndarray) -> dict:
-    if "angle_logits" in maps:
-        from jaxgrasp.grasp import class_to_angle
-
-        angle = class_to_angle(np.argmax(np.asarray(maps["angle_logits"])[..., 1:], axis=-1) + 1)
-        q, _, width = smooth_maps(maps["quality"], np.ones_like(maps["quality"]), np.zeros_like(maps["quality"]),
-                                  maps["width"])
-    else:
-        q, angle, width = smooth_maps(maps["quality"], maps["cos"], maps["sin"], maps["width"])
+    q, angle, width = grasp_maps(maps)
     return {"image": np.asarray(image), "truths": truths, "maps": {"quality": q, "angle": angle, "width": width}}
 
 
