@@ -6,7 +6,6 @@ thing; tests/test_transfer.py checks that message without paying for a training 
 
 import dataclasses
 import json
-import os
 import pathlib
 
 import jax

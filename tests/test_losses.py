@@ -86,17 +86,19 @@ def test_class_head_loss_is_quality_angle_width_with_cross_entropy():
     assert float(grasp_loss(out, _class_targets(6, trailing=True))[0]) == pytest.approx(float(total), rel=1e-6)
 
 
-def test_background_weight_scales_class_zero_pixels():
+def test_grasp_weight_scales_angle_class_pixels():
     out, tgt = _class_outputs(7), _class_targets(7)
     classes = np.asarray(tgt["angle_class"])
     logits = np.asarray(out["angle_logits"], np.float64)
     logp = logits - np.log(np.exp(logits).sum(-1, keepdims=True))
     ce = -np.take_along_axis(logp, classes[..., None], -1)[..., 0]
     fg = classes != 0
-    np.testing.assert_allclose(angle_class_term(out["angle_logits"], tgt["angle_class"], 0.0), ce[fg].mean(), rtol=1e-5)
-    weights = np.where(fg, 1.0, 0.25)
-    np.testing.assert_allclose(angle_class_term(out["angle_logits"], tgt["angle_class"], 0.25),
+    np.testing.assert_allclose(angle_class_term(out["angle_logits"], tgt["angle_class"], 1e9), ce[fg].mean(), rtol=1e-5)
+    weights = np.where(fg, 4.0, 1.0)
+    np.testing.assert_allclose(angle_class_term(out["angle_logits"], tgt["angle_class"], 4.0),
                                (ce * weights).sum() / weights.sum(), rtol=1e-5)
+    total, terms = grasp_loss(out, tgt, grasp_weight=4.0)
+    np.testing.assert_allclose(terms["angle"], (ce * weights).sum() / weights.sum(), rtol=1e-5)
 
 
 def test_losses_jit_and_differentiate():
@@ -130,3 +132,27 @@ def test_mis_shaped_target_is_named():
     tgt["width"] = tgt["width"][:, :4]
     with pytest.raises(ValueError, match=r"target 'width' has shape \(2, 4, 6, 1\)"):
         grasp_loss(_maps(0), tgt)
+
+
+
+def test_grasp_weight_weighs_grasp_pixels_in_angle_and_width_terms_only():
+    out, tgt = _maps(0), _maps(1)
+    quality = np.zeros((B, H, W, 1), np.float32)
+    quality[0, 1:3, 2:4] = 1.0  # 4 grasp pixels in image 0, none in image 1
+    tgt["quality"] = jnp.asarray(quality)
+    total, terms = grasp_loss(out, tgt, grasp_weight=10.0)
+    weights = np.where(quality > 0, 10.0, 1.0)
+    for k in ("cos", "sin", "width"):
+        err = np.square(np.asarray(out[k]) - np.asarray(tgt[k]))
+        assert float(terms[k]) == pytest.approx(float((err * weights).sum() / weights.sum()), rel=1e-5)
+    assert float(terms["quality"]) == pytest.approx(float(np.mean(np.square(np.asarray(out["quality"]) - quality))))
+    assert float(total) == pytest.approx(sum(float(v) for v in terms.values()), rel=1e-6)
+    # weight 1 is the authors' plain mean
+    plain = grasp_loss(out, tgt)[1]
+    assert all(float(grasp_loss(out, tgt, grasp_weight=1.0)[1][k]) == float(plain[k]) for k in KEYS)
+    assert float(terms["cos"]) != pytest.approx(float(plain["cos"]))
+
+
+def test_grasp_weight_must_be_positive():
+    with pytest.raises(ValueError, match="grasp_weight must be > 0"):
+        grasp_loss(_maps(0), _maps(1), grasp_weight=0.0)

@@ -150,8 +150,11 @@ class ASPP(nn.Module):
     Branches ``branch_1x1``, ``atrous_0``..``atrous_{N-1}`` (3x3, dilation = each rate; torch's ModuleList
     ``atrous.0``..) and ``pooling`` (global
     average -> 1x1 conv, broadcast back), each conv + BN + ReLU with ``channels`` outputs; concatenated in
-    that order and projected by ``project`` (1x1 conv + BN + ReLU) to ``features``. Convs have no bias since
-    a BN follows (as in DeepLab v3 / torchvision). The pooling branch's BN sees one value per channel and
+    that order and projected by ``project`` (1x1 conv + BN, no ReLU) to ``features``. Convs have no bias since
+    a BN follows (as in DeepLab v3 / torchvision). DeepLab's projection ends in a ReLU because more layers
+    follow it; here only the 1x1 output heads do, from as few as 4 channels, and a ReLU there leaves the heads
+    non-negative features that die easily (the angle maps then never learn), so the projection is linear,
+    like conv10 that it replaces or follows. The pooling branch's BN sees one value per channel and
     image: flax accepts batch 1 in training (the branch then outputs its BN bias), torch's BatchNorm2d raises.
     """
 
@@ -170,7 +173,7 @@ class ASPP(nn.Module):
         pooled = ConvBN(self.channels, 1, use_bias=False, frozen_bn=fz, name="pooling")(
             jnp.mean(x, axis=(1, 2), keepdims=True), train)
         outs.append(jnp.broadcast_to(pooled, x.shape[:3] + (self.channels,)))
-        return ConvBN(self.features, 1, use_bias=False, frozen_bn=fz, name="project")(
+        return ConvBN(self.features, 1, use_bias=False, relu=False, frozen_bn=fz, name="project")(
             jnp.concatenate(outs, axis=-1), train)
 
 

@@ -13,10 +13,22 @@ try:
 except ImportError as exc:  # pragma: no cover - depends on the environment
     raise ImportError("jaxgrasp.torch needs PyTorch, which is not installed: pip install 'jaxgrasp[torch]'") from exc
 
-from jaxgrasp.torch.convert import ConversionError, jax_to_torch, key_map, load_state_dict_file, torch_to_jax
-from jaxgrasp.torch.networks import GraspSqueezeNetTorch, GraspSqueezeNetTorchClass, build_torch, mirror, run_torch
+from jaxgrasp.torch.networks import (GraspSqueezeNetTorch, GraspSqueezeNetTorchClass, build_torch, from_config,
+                                     mirror, mirror_fields, run_torch)
+
+# The conversion needs JAX; it is imported on first use so that loading an export (``from_config``) does not.
+_CONVERT = ("ConversionError", "jax_to_torch", "key_map", "load_state_dict_file", "torch_to_jax")
+
+
+def __getattr__(name):
+    if name in _CONVERT:
+        from jaxgrasp.torch import convert
+
+        return getattr(convert, name)
+    raise AttributeError(f"module 'jaxgrasp.torch' has no attribute {name!r}")
+
 
 __all__ = [
-    "ConversionError", "GraspSqueezeNetTorch", "GraspSqueezeNetTorchClass", "build_torch", "jax_to_torch", "key_map",
-    "load_state_dict_file", "mirror", "run_torch", "torch_to_jax",
+    "ConversionError", "GraspSqueezeNetTorch", "GraspSqueezeNetTorchClass", "build_torch", "from_config",
+    "jax_to_torch", "key_map", "load_state_dict_file", "mirror", "mirror_fields", "run_torch", "torch_to_jax",
 ]

@@ -12,6 +12,10 @@ where the linen module has them; when a net has none they are ``nn.Identity`` (n
 (pos, angle_logits, width) for the class head; ``net.output_names`` names them as jaxgrasp's dict keys
 ('quality', ...). Train-mode caveat: the ASPP image-pooling branch's BatchNorm2d sees one value per channel,
 which torch refuses in training with batch 1 ("Expected more than 1 value per channel"); use batch >= 2.
+
+``from_config(fields)`` builds a mirror from plain constructor fields (what ``mirror_fields`` returns and an
+export's JSON sidecar stores) without importing JAX: this module needs only torch, numpy and
+``jaxgrasp.architecture``, so a robot can load an export (``jaxgrasp.export``) where JAX is not installed.
 """
 
 from __future__ import annotations
@@ -23,9 +27,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from jaxgrasp.models.registry import build_from_spec
-from jaxgrasp.models.squeezenet import (CONV10_FEATURES, FIRES, HEADS, NUM_ANGLE_CLASSES, GraspSqueezeNet,
-                                        default_aspp_channels, output_names)
+from jaxgrasp.architecture import CONV10_FEATURES, FIRES, HEADS, default_aspp_channels, output_names
+from jaxgrasp.grasp import NUM_ANGLE_CLASSES
+
+# Nothing here imports JAX at module level: ``from_config`` builds a mirror from plain constructor fields (an
+# export's JSON sidecar) on a machine without JAX; ``mirror`` and ``build_torch`` import the registry lazily.
+MIRROR_FIELDS = ("in_channels", "head", "cbam", "cbam_reduction", "aspp", "aspp_rates", "aspp_placement",
+                 "aspp_channels")
 
 
 def conv_bn_relu(cin: int, cout: int, kernel: int, *, bias: bool = True, dilation: int = 1) -> nn.Sequential:
@@ -82,7 +90,7 @@ class CBAM(nn.Module):
 
 
 class ASPP(nn.Module):
-    """DeepLab v3 ASPP as ``jaxgrasp.models.ASPP`` (bias-free convs before BN, no dropout)."""
+    """DeepLab v3 ASPP as ``jaxgrasp.models.ASPP`` (bias-free convs before BN, no dropout, linear projection)."""
 
     def __init__(self, in_channels: int, out_channels: int, channels: int, rates: Sequence[int]):
         super().__init__()
@@ -90,7 +98,7 @@ class ASPP(nn.Module):
         self.atrous = nn.ModuleList([conv_bn_relu(in_channels, channels, 3, bias=False, dilation=int(rate))
                                      for rate in rates])
         self.pooling = conv_bn_relu(in_channels, channels, 1, bias=False)
-        self.project = conv_bn_relu(channels * (len(rates) + 2), out_channels, 1, bias=False)
+        self.project = conv_bn_relu(channels * (len(rates) + 2), out_channels, 1, bias=False)[:2]  # linear
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         outs = [self.branch_1x1(x)]
@@ -176,14 +184,34 @@ class GraspSqueezeNetTorchClass(GraspSqueezeNetTorch):
         return self.pos_output(h), self.angle_output(h), self.width_output(h)
 
 
-def mirror(network: GraspSqueezeNet | Mapping[str, Any] | str) -> GraspSqueezeNetTorch:
-    """The torch mirror of a linen module, a spec ``{'name', 'options'}`` or a network name (fresh weights)."""
+def mirror_fields(network: Any) -> dict[str, Any]:
+    """The mirror's constructor fields (JSON-able) for a linen module, spec or name: what ``from_config``
+    takes. Needs JAX (it resolves the spec through ``jaxgrasp.models``)."""
+    from jaxgrasp.models.registry import build_from_spec
+
     model = build_from_spec(network)
-    fields = dict(in_channels=model.in_channels, head=model.head, cbam=model.cbam, cbam_reduction=model.cbam_reduction,
-                  aspp=model.aspp, aspp_rates=tuple(model.aspp_rates), aspp_placement=model.aspp_placement,
-                  aspp_channels=model.aspp_channels)
-    cls = GraspSqueezeNetTorchClass if model.head == "classification" else GraspSqueezeNetTorch
+    return dict(in_channels=int(model.in_channels), head=model.head, cbam=bool(model.cbam),
+                cbam_reduction=int(model.cbam_reduction), aspp=bool(model.aspp),
+                aspp_rates=[int(r) for r in model.aspp_rates], aspp_placement=model.aspp_placement,
+                aspp_channels=None if model.aspp_channels is None else int(model.aspp_channels))
+
+
+def from_config(config: Mapping[str, Any]) -> GraspSqueezeNetTorch:
+    """A fresh mirror from constructor fields (``mirror_fields``' dict) or from an export's JSON sidecar
+    (which holds them under ``'mirror'``). Pure torch: no JAX is imported."""
+    fields = dict(config.get("mirror", config))
+    unknown = sorted(set(fields) - set(MIRROR_FIELDS))
+    if unknown:
+        raise ValueError(f"mirror config has unknown field(s) {unknown}; expected some of {list(MIRROR_FIELDS)}")
+    if "aspp_rates" in fields:
+        fields["aspp_rates"] = tuple(fields["aspp_rates"])
+    cls = GraspSqueezeNetTorchClass if fields.get("head") == "classification" else GraspSqueezeNetTorch
     return cls(**fields)
+
+
+def mirror(network: Any) -> GraspSqueezeNetTorch:
+    """The torch mirror of a linen module, a spec ``{'name', 'options'}`` or a network name (fresh weights)."""
+    return from_config(mirror_fields(network))
 
 
 def build_torch(name: str, in_channels: int = 1, **options: Any) -> GraspSqueezeNetTorch:

@@ -46,7 +46,7 @@ def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", s
     model = models.build(network["name"], **network["options"])
     mesh = make_mesh(config.num_devices)
     loader = make_loader(reader, indices, pipeline_config(config), train=False)
-    metrics, records = evaluate(make_eval_step(model, mesh, loss_kind=config.loss), put_replicated(variables, mesh),
+    metrics, records = evaluate(make_eval_step(model, mesh, loss=config.loss_fn()), put_replicated(variables, mesh),
                                 loader, lambda b: put_batch(b, mesh), top_k=config.top_k,
                                 min_distance=decode_distance(config.input_size, config.crop_size),
                                 keep_images=figure_samples if figure else 0)

@@ -51,6 +51,8 @@ class TrainConfig:
     network: str = _f("cbam-aspp-squeezenet", "squeezenet, cbam-squeezenet or cbam-aspp-squeezenet")
     head: str = _f("regression", "regression (cos/sin 2θ maps) or classification (19 angle classes)")
     loss: str = _f("mse", "mse (the authors') or smooth_l1 (GR-ConvNet's)")
+    grasp_weight: float = _f(1.0, "weight of grasp pixels (target quality > 0) against background ones in the "
+                                  "cos/sin/width loss terms; 1 is the authors' loss (see jaxgrasp.models.losses)")
     batch_size: int = _f(4, "global batch size (split over the devices)")
     epochs: int = _f(10, "epochs to train")
     batches_per_epoch: int = _f(130, "training batches per epoch")
@@ -93,6 +95,14 @@ class TrainConfig:
     def log_dir(self) -> pathlib.Path:
         return pathlib.Path(self.logdir).absolute() if self.logdir else self.ckpt_dir.with_suffix(".logs")
 
+    def loss_fn(self):
+        """`grasp_loss` with this run's options bound: what the train and eval steps minimise and report."""
+        import functools
+
+        from jaxgrasp.models.losses import grasp_loss
+
+        return functools.partial(grasp_loss, kind=self.loss, grasp_weight=self.grasp_weight)
+
     def validate(self) -> "TrainConfig":
         if self.in_channels == 0:
             raise ValueError("--use-depth and --use-rgb are both off: the network needs an input channel")
@@ -100,6 +110,12 @@ class TrainConfig:
             raise ValueError(f"--split must be in (0, 1), got {self.split}")
         if self.dataset != "synthetic" and not self.dataset_path:
             raise ValueError(f"--dataset {self.dataset} needs --dataset-path")
+        from jaxgrasp.models.losses import LOSS_KINDS
+
+        if self.loss not in LOSS_KINDS:
+            raise ValueError(f"--loss must be one of {LOSS_KINDS}, got {self.loss!r}")
+        if not self.grasp_weight > 0:
+            raise ValueError(f"--grasp-weight must be > 0, got {self.grasp_weight}")
         if self.crop not in ("centre", "label-centre"):
             raise ValueError(f"--crop must be centre or label-centre, got {self.crop!r}")
         if isinstance(self.freeze, str) or isinstance(self.reinit, str):

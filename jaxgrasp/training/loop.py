@@ -158,15 +158,15 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
         if thawed not in train_steps:
             if thawed:
                 thawed_tx = tx if labels is None else make_optimizer(config, total_steps, labels, thawed=True)
-                train_steps[thawed] = make_train_step(model, thawed_tx, mesh, loss_kind=config.loss)
+                train_steps[thawed] = make_train_step(model, thawed_tx, mesh, loss=config.loss_fn())
             else:
-                train_steps[thawed] = make_train_step(frozen_model, tx, mesh, loss_kind=config.loss,
+                train_steps[thawed] = make_train_step(frozen_model, tx, mesh, loss=config.loss_fn(),
                                                       trainable=transfer.trainable_mask(labels))
             if thawed and labels is not None:
                 say(f"epoch {epoch + 1}: the frozen parameters and BatchNorms train from now on")
         return train_steps[thawed]
 
-    eval_step = make_eval_step(model, mesh, loss_kind=config.loss)
+    eval_step = make_eval_step(model, mesh, loss=config.loss_fn())
     origin = f" from {config.init}" if config.init else ""
     say(f"training {config.network}{origin} on {len(train_idx)} samples, validating on {len(val_idx)} "
         f"({config.dataset}, {config.input_size}px, {n_dev} device(s)); checkpoints -> {config.ckpt_dir}")

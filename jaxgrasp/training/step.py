@@ -29,9 +29,11 @@ def _targets(batch: dict) -> dict:
 
 
 def make_train_step(model: nn.Module, tx: optax.GradientTransformation, mesh: Mesh, *,
-                    loss_kind: str = "mse", trainable: Any = None
+                    loss: Callable = grasp_loss, trainable: Any = None
                     ) -> Callable[[TrainState, dict], tuple[TrainState, dict]]:
     """`train_step(state, batch) -> (state, metrics)`, jitted with the state buffers donated.
+
+    `loss(outputs, targets) -> (total, terms)`: `grasp_loss` with its options bound (`TrainConfig.loss_fn`).
 
     `trainable` (optional, static): a tree of Python bools shaped like the params. False leaves are frozen:
     their gradients are replaced by zeros before `tx` (so XLA drops the backward pass that only they need),
@@ -50,17 +52,17 @@ def make_train_step(model: nn.Module, tx: optax.GradientTransformation, mesh: Me
         def loss_fn(params):
             outputs, updates = model.apply({"params": params, "batch_stats": state.batch_stats},
                                            batch["image"], train=True, mutable=["batch_stats"])
-            total, terms = grasp_loss(outputs, _targets(batch), kind=loss_kind)
+            total, terms = loss(outputs, _targets(batch))
             return total, (terms, updates["batch_stats"])
 
-        (loss, (terms, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        (loss_value, (terms, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         if trainable is not None:
             grads = keep(grads, jax.tree_util.tree_map(jnp.zeros_like, grads))
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = keep(optax.apply_updates(state.params, updates), state.params)
         new_state = state.replace(params=params, batch_stats=batch_stats, opt_state=opt_state,
                                   step=state.step + 1, rng=jax.random.fold_in(state.rng, state.step))
-        metrics = {"loss": loss, **{f"loss_{k}": v for k, v in terms.items()},
+        metrics = {"loss": loss_value, **{f"loss_{k}": v for k, v in terms.items()},
                    "grad_norm": optax.tree.norm(grads)}
         return new_state, metrics
 
@@ -68,12 +70,12 @@ def make_train_step(model: nn.Module, tx: optax.GradientTransformation, mesh: Me
     return jax.jit(train_step, in_shardings=(rep, data), out_shardings=(rep, rep), donate_argnums=0)
 
 
-def make_eval_step(model: nn.Module, mesh: Mesh, *, loss_kind: str = "mse") -> Callable[[dict, dict], tuple[dict, dict]]:
+def make_eval_step(model: nn.Module, mesh: Mesh, *, loss: Callable = grasp_loss) -> Callable[[dict, dict], tuple[dict, dict]]:
     """`eval_step(variables, batch) -> (maps, losses)`: the inference forward plus the same loss terms."""
 
     def eval_step(variables: dict, batch: dict):
         outputs = model.apply(variables, batch["image"], train=False)
-        total, terms = grasp_loss(outputs, _targets(batch), kind=loss_kind)
+        total, terms = loss(outputs, _targets(batch))
         maps = {k: (v[..., 0] if v.shape[-1] == 1 else v) for k, v in outputs.items()}
         return maps, {"loss": total, **{f"loss_{k}": v for k, v in terms.items()}}
 

@@ -1,0 +1,235 @@
+"""Training throughput: the jit train step against the torch mirror's, and the grain input pipeline.
+
+    python benchmarks/train_throughput.py            # the full run (a few minutes on 2 cores)
+    python benchmarks/train_throughput.py --quick    # tiny sizes, 2 steps: a smoke run
+
+Measures images per second of
+
+- `jaxgrasp.training.step.make_train_step` (state from `training.state.create_state`, on the mesh of
+  `make_mesh`, as `training.loop.fit` builds them; Adam, `grasp_loss` = sum of four MSE terms, train mode)
+  against the torch mirror's step (same weights, train mode, Adam, the same four MSE terms) in NCHW and
+  channels_last, batch 8 and 32, at 300x300 and at the default working size (128), interleaved after
+  warm-up, plus the train step's compile time;
+- the grain pipeline (`jaxgrasp.data.pipeline.make_loader` over the default synthetic data set, training
+  augmentation, as `training.data.dataset_and_split` / `pipeline_config` set it up) with 0, 1 and 2 worker
+  processes, so that one sees whether data or compute bounds training.
+
+Writes JSON (default benchmarks/results/train_throughput.json). Grain workers are spawned processes: this
+file keeps its work under the `if __name__ == "__main__":` guard.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import pathlib
+import sys
+import time
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from _common import RESULTS, environment, interleaved, print_environment, stats_ms, table, write_json  # noqa: E402
+
+from jaxgrasp import runtime  # noqa: E402  (imports neither JAX nor torch)
+
+TORCH_LAYOUTS = ("nchw", "channels_last")
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    network: str = "cbam-aspp-squeezenet"  # TrainConfig's default
+    sizes: tuple[int, ...] = (300, 128)
+    batches: tuple[int, ...] = (8, 32)
+    repeats: int = 5
+    warmup: int = 2
+    workers: tuple[int, ...] = (0, 1, 2)
+    pipeline_sizes: tuple[int, ...] = (128, 300)
+    pipeline_batch: int = 8
+    pipeline_batches: int = 12  # timed batches per worker count, after the first
+    synthetic_count: int = 300  # TrainConfig's default data set (generated once into the cache)
+
+
+QUICK = Settings(network="squeezenet", sizes=(48,), batches=(2,), repeats=2, warmup=1, workers=(0, 1, 2),
+                 pipeline_sizes=(48,), pipeline_batch=2, pipeline_batches=2, synthetic_count=8)
+
+
+# ------------------------------------------------------------------------------------------ train steps
+def synthetic_batch(batch: int, size: int, seed: int = 0) -> dict:
+    """A training batch of the step's keys: a smooth depth-like image and GG-CNN target maps."""
+    import numpy as np
+    from scipy import ndimage
+
+    from jaxgrasp.grasp import Grasp, render_grasp_maps
+
+    rng = np.random.default_rng(seed)
+    image = np.clip(ndimage.gaussian_filter(rng.normal(size=(batch, size, size, 1)), (0, 3, 3, 0)) * 3, -1, 1)
+    maps = []
+    for _ in range(batch):
+        g = Grasp(rng.uniform(0.3, 0.7) * size, rng.uniform(0.3, 0.7) * size, rng.uniform(-1.5, 1.5),
+                  size * 0.2, size * 0.1)
+        maps.append(render_grasp_maps(g.to_rectangle()[None], (size, size)))
+    out = {"image": image.astype(np.float32)}
+    out.update({k: np.stack([m[k] for m in maps]) for k in ("quality", "cos", "sin", "width")})
+    return out
+
+
+def train_timers(network: str, batch: int, size: int) -> tuple[dict, float]:
+    """Blocking one-step calls ('jax', 'torch-nchw', 'torch-channels_last') and the JAX step's compile seconds."""
+    import copy
+
+    import optax
+    import torch
+    import torch.nn.functional as F
+
+    from jaxgrasp import models
+    from jaxgrasp.torch.convert import jax_to_torch
+    from jaxgrasp.torch.networks import mirror
+    from jaxgrasp.training.state import create_state, make_mesh
+    from jaxgrasp.training.step import make_train_step, put_batch, put_replicated
+
+    model = models.build(network)
+    variables = models.random_variables(model, 0)
+    lr = 1e-3
+    tx = optax.adam(lr)
+    mesh = make_mesh()
+    box = {"state": put_replicated(create_state(variables, tx, seed=0), mesh)}
+    step = make_train_step(model, tx, mesh)
+    data = synthetic_batch(batch, size)
+    on_device = put_batch(data, mesh)
+    start = time.perf_counter()
+    step = step.lower(box["state"], on_device).compile()
+    compile_s = time.perf_counter() - start
+
+    def run_jax():
+        box["state"], metrics = step(box["state"], on_device)
+        float(metrics["loss"])  # blocks, as the training loop's per-step loss read does
+
+    nets = {"nchw": mirror(model)}
+    nets["nchw"].load_state_dict(jax_to_torch(variables, model))
+    nets["channels_last"] = copy.deepcopy(nets["nchw"]).to(memory_format=torch.channels_last)
+    x = torch.from_numpy(data["image"].transpose(0, 3, 1, 2).copy())
+    xs = {"nchw": x, "channels_last": x.contiguous(memory_format=torch.channels_last)}
+    targets = [torch.from_numpy(data[k][:, None].copy()) for k in ("quality", "cos", "sin", "width")]
+
+    def torch_step(layout):
+        net = nets[layout].train()
+        opt = torch.optim.Adam(net.parameters(), lr=lr)
+
+        def run():
+            opt.zero_grad(set_to_none=True)
+            outs = net(xs[layout])  # (pos, cos, sin, width): the same four terms as grasp_loss
+            loss = sum(F.mse_loss(o, t) for o, t in zip(outs, targets))
+            loss.backward()
+            opt.step()
+            loss.item()
+        return run
+
+    return {"jax": run_jax, **{f"torch-{layout}": torch_step(layout) for layout in TORCH_LAYOUTS}}, compile_s
+
+
+def train_section(s: Settings) -> list[dict]:
+    rows = []
+    for size in s.sizes:
+        for batch in s.batches:
+            fns, compile_s = train_timers(s.network, batch, size)
+            st = {k: stats_ms(v) for k, v in interleaved(fns, s.repeats, s.warmup).items()}
+            ips = {k: batch / (v["median_ms"] / 1e3) for k, v in st.items()}
+            best = max((k for k in ips if k.startswith("torch")), key=ips.get)
+            rows.append({"network": s.network, "size": size, "batch": batch, "compile_s": compile_s, "stats": st,
+                         "images_per_s": ips, "best_torch": best,
+                         "ratio_jax_over_best_torch": st["jax"]["median_ms"] / st[best]["median_ms"]})
+    return rows
+
+
+# ------------------------------------------------------------------------------------------ pipeline
+def pipeline_section(s: Settings) -> list[dict]:
+    """Images per second of the training loader at each worker count (the first batch, which includes
+    starting the workers, is timed apart)."""
+    from jaxgrasp.data.pipeline import make_loader
+    from jaxgrasp.training.config import TrainConfig
+    from jaxgrasp.training.data import dataset_and_split, pipeline_config
+
+    rows = []
+    for size in s.pipeline_sizes:
+        for workers in s.workers:
+            config = TrainConfig(synthetic_count=s.synthetic_count, input_size=size, batch_size=s.pipeline_batch,
+                                 num_workers=workers, progress=False)
+            reader, split = dataset_and_split(config, say=lambda m: print(f"  {m}"))
+            loader = make_loader(reader, split.indices(reader, "train"), pipeline_config(config), train=True)
+            start = time.perf_counter()
+            it = iter(loader)
+            try:
+                next(it)
+                first = time.perf_counter() - start
+                start = time.perf_counter()
+                for _ in range(s.pipeline_batches):
+                    next(it)
+                seconds = time.perf_counter() - start
+            finally:
+                it.close()
+            rows.append({"input_size": size, "workers": workers, "batch": s.pipeline_batch,
+                         "batches": s.pipeline_batches, "first_batch_s": first,
+                         "images_per_s": s.pipeline_batches * s.pipeline_batch / seconds,
+                         "dataset": f"synthetic, {len(reader)} scenes"})
+    return rows
+
+
+# ------------------------------------------------------------------------------------------ main
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="tiny sizes and 2 steps: a smoke run")
+    parser.add_argument("--out", default=None,
+                        help="JSON path (default benchmarks/results/train_throughput[-quick].json)")
+    parser.add_argument("--repeats", type=int, default=None, help="timed steps per measurement")
+    parser.add_argument("--no-tune", action="store_true", help="leave glibc malloc as it is (no mallopt)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads (default: the cores; XLA always uses one per core)")
+    parser.add_argument("--skip-pipeline", action="store_true", help="skip the grain pipeline section")
+    args = parser.parse_args(argv)
+
+    if not args.no_tune:
+        runtime.tune_glibc_malloc()  # before JAX and torch allocate; a no-op with JAXGRASP_NO_TUNING=1
+    import torch
+
+    torch.set_num_threads(args.threads or runtime.cpu_count())
+    s = QUICK if args.quick else Settings()
+    if args.repeats:
+        s = dataclasses.replace(s, repeats=args.repeats)
+    env = environment(runtime.allocator_description())
+    print_environment(env)
+    result: dict = {"benchmark": "train_throughput", "quick": args.quick, "environment": env,
+                    "settings": dataclasses.asdict(s)}
+    start = time.perf_counter()
+
+    print(f"\n== train step, {s.network}, Adam, sum of four MSE terms, train mode ==")
+    result["train_step"] = rows = train_section(s)
+    print(table([{"size": r["size"], "batch": r["batch"], "impl": k, **v, "img_s": r["images_per_s"][k],
+                  "ratio": r["ratio_jax_over_best_torch"] if k == "jax" else None,
+                  "compile_s": r["compile_s"] if k == "jax" else None}
+                 for r in rows for k, v in r["stats"].items()],
+                [("size", "size", "d"), ("B", "batch", "d"), ("impl", "impl", ""), ("median ms", "median_ms", ".1f"),
+                 ("q1", "q1_ms", ".1f"), ("q3", "q3_ms", ".1f"), ("min", "min_ms", ".1f"), ("max", "max_ms", ".1f"),
+                 ("img/s", "img_s", ".1f"), ("jax/best torch (time)", "ratio", ".2f"),
+                 ("compile s", "compile_s", ".1f")]))
+    if not args.skip_pipeline:
+        print(f"\n== grain pipeline, training augmentation, batch {s.pipeline_batch} ==")
+        result["pipeline"] = prow = pipeline_section(s)
+        print(table(prow, [("input", "input_size", "d"), ("workers", "workers", "d"),
+                           ("img/s", "images_per_s", ".1f"), ("first batch s", "first_batch_s", ".2f"),
+                           ("data set", "dataset", "")]))
+        jax_ips = {(r["size"], r["batch"]): r["images_per_s"]["jax"] for r in rows}
+        for p in prow:
+            steps = [v for (size, _), v in jax_ips.items() if size == p["input_size"]]
+            if steps:
+                p["jax_step_images_per_s_best"] = max(steps)
+                p["bound"] = "data" if p["images_per_s"] < max(steps) else "compute"
+        verdicts = [f"{p['input_size']}px/{p['workers']}w: {p['bound']}" for p in prow if "bound" in p]
+        if verdicts:
+            print("bound (pipeline vs the JAX step's best img/s at that size): " + ", ".join(verdicts))
+    result["seconds"] = time.perf_counter() - start
+    out = args.out or RESULTS / ("train_throughput-quick.json" if args.quick else "train_throughput.json")
+    print(f"\nwrote {write_json(result, out)} ({result['seconds']:.0f} s)")
+    return result
+
+
+if __name__ == "__main__":
+    main()

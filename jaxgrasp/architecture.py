@@ -1,0 +1,30 @@
+"""The SqueezeNet grasp network's layer table, shared by the linen module and the torch mirror.
+
+Plain Python (no JAX, no torch), so that ``jaxgrasp.torch.networks`` can build a mirror on a machine without
+JAX, e.g. a robot loading an export. ``jaxgrasp.models.squeezenet`` re-exports every name here.
+"""
+
+from __future__ import annotations
+
+HEADS = ("regression", "classification")
+ASPP_PLACEMENTS = ("conv10", "fire9")
+CONV10_FEATURES = 4
+
+# (name, features, squeeze, residual from the previous fire) in the authors' order.
+FIRES = (
+    ("fire2", 64, 8, False), ("fire3", 64, 8, True), ("fire4", 128, 32, False),
+    ("fire5", 128, 32, True), ("fire6", 192, 24, False), ("fire7", 192, 24, True), ("fire8", 256, 32, False),
+    ("fire9", 256, 32, False),
+)
+POOL_AFTER = ("fire4", "fire8")
+
+
+def output_names(head: str) -> tuple[str, ...]:
+    """Keys of the dict the network returns, in the order of the torch mirror's output tuple."""
+    return ("quality", "cos", "sin", "width") if head == "regression" else ("quality", "angle_logits", "width")
+
+
+def default_aspp_channels(placement: str) -> int:
+    """Branch width when none is given: 4 on conv10's 4 channels (592 parameters), 8 on fire9's 256 channels
+    (59,640 parameters; three dilated 3x3 convs from 256 channels cost 9 * 256 per output channel each)."""
+    return CONV10_FEATURES if placement == "conv10" else 8

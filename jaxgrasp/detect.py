@@ -1,0 +1,167 @@
+"""GraspDetector: one camera frame in, grasps in full-frame pixels out, through JAX or through an export.
+
+    detector = GraspDetector.from_checkpoint("checkpoints/cornell.ckpt")     # JAX
+    detector = GraspDetector.from_export("checkpoints/cornell.safetensors")  # torch / torchscript / onnx, no JAX
+    grasps = detector.detect(depth=depth_m, rgb=None, max_grasps=5)         # Grasp(x, y, angle, width, ...)
+
+Detection is evaluation on one frame: the frame is checked, cropped and normalised as training did
+(`jaxgrasp.frames`), the network's maps are decoded as evaluation decodes them (`jaxgrasp.decode`, GG-CNN's
+smoothing and peak spacing), and the grasps are mapped back to the frame. The two backends differ only in
+the function that turns an input batch into maps; this module imports neither JAX nor torch at import time,
+and `from_export` never imports JAX.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Callable, Mapping
+
+import numpy as np
+
+from jaxgrasp.decode import decode_maps
+from jaxgrasp.frames import InputSpec, PreparedFrame, decode_distance, prepare_frame, to_frame
+from jaxgrasp.grasp import Grasp
+
+Predict = Callable[[np.ndarray], Mapping[str, np.ndarray]]  # (B, S, S, C) float32 -> dict of (B, S, S, k) maps
+
+
+@dataclasses.dataclass(frozen=True)
+class Detection:
+    """Everything one `detect` call computed: the grasps (full-frame pixels, best first), the prepared
+    input and the raw maps of the one image (input pixels), for drawing and debugging."""
+
+    grasps: list[Grasp]
+    frame: PreparedFrame
+    maps: dict[str, np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspDetector:
+    """A network's forward (`predict`) with the input spec it was trained on and the decoding settings.
+
+    `threshold` is the smoothed-quality floor of a peak (GG-CNN's 0.2); `min_distance` the peak spacing in
+    input pixels (default: GG-CNN's 20 px at 300 px, scaled to input_size as evaluation does).
+    """
+
+    predict: Predict
+    spec: InputSpec
+    source: str
+    threshold: float = 0.2
+    min_distance: int | None = None
+
+    # -- construction ------------------------------------------------------------------------------------
+    @classmethod
+    def from_checkpoint(cls, directory: str | os.PathLike, *, step: int | str | None = None,
+                        **settings) -> "GraspDetector":
+        """The JAX model of a checkpoint (its best step, else its latest) with the input spec of its config."""
+        from jaxgrasp.export import jax_forward, read_for_inference
+
+        network, variables, spec, _, resolved = read_for_inference(directory, step)
+        forward = jax_forward(network)
+
+        def predict(x: np.ndarray) -> dict[str, np.ndarray]:
+            return {k: np.asarray(v) for k, v in forward(variables, x).items()}
+
+        return cls(predict=predict, spec=spec, source=f"{os.fspath(directory)} step {resolved} (JAX)", **settings)
+
+    @classmethod
+    def from_export(cls, path: str | os.PathLike, **settings) -> "GraspDetector":
+        """An export of `python -m train.export` (torch state_dict, TorchScript or ONNX) with the input spec
+        its JSON sidecar records. Imports torch (or onnxruntime), never JAX."""
+        from jaxgrasp.export import load_export
+
+        exported = load_export(path)
+        return cls(predict=exported.predict, spec=InputSpec.from_dict(exported.sidecar["input"]),
+                   source=f"{os.fspath(path)} ({exported.format})", **settings)
+
+    # -- use ---------------------------------------------------------------------------------------------
+    def detect(self, depth=None, rgb=None, *, max_grasps: int = 5, depth_scale: float | None = None) -> list[Grasp]:
+        """Grasps of one full camera frame, best first: centre (x, y) and opening width in frame pixels,
+        angle in radians (GG-CNN's convention), quality the smoothed quality map at the centre.
+
+        `depth`: (H, W) float metres (NaN/0 holes are in-painted); integer or millimetre depth needs
+        `depth_scale` (e.g. 0.001). `rgb`: (H, W, 3) uint8 in RGB order. Only the channels the network was
+        trained on are used; a missing one is an error.
+        """
+        return self.detect_frame(depth, rgb, max_grasps=max_grasps, depth_scale=depth_scale).grasps
+
+    def detect_frame(self, depth=None, rgb=None, *, max_grasps: int = 5,
+                     depth_scale: float | None = None) -> Detection:
+        """`detect` with the prepared input and the maps it decoded (see `Detection`)."""
+        if int(max_grasps) < 1:
+            raise ValueError(f"max_grasps must be at least 1, got {max_grasps}")
+        frame = prepare_frame(self.spec, depth, rgb, depth_scale)
+        maps = self.predict(frame.image[None])
+        one = {k: np.asarray(v)[0] for k, v in maps.items()}
+        distance = decode_distance(self.spec) if self.min_distance is None else int(self.min_distance)
+        in_input = decode_maps(one, max_grasps=int(max_grasps), min_distance=distance, threshold=self.threshold)
+        grasps = sorted(to_frame(in_input, frame.matrix), key=lambda g: -g.quality)
+        return Detection(grasps=grasps, frame=frame, maps=one)
+
+
+def grasps_to_json(grasps: list[Grasp]) -> list[dict]:
+    """JSON-able grasps (pixels, radians and degrees)."""
+    return [{"x": g.x, "y": g.y, "angle": g.angle, "angle_deg": float(np.degrees(g.angle)), "width": g.width,
+             "length": g.length, "quality": g.quality} for g in grasps]
+
+
+# ---------------------------------------------------------------------------------------- output
+
+PREDICTED = (255, 40, 40)  # RGB: opening edges of predicted grasps
+JAW = (40, 200, 255)  # RGB: jaw edges
+TRUTH = (40, 220, 40)  # RGB: ground-truth rectangles (synthetic scenes)
+CROP = (255, 220, 0)  # RGB: the square the network saw
+
+
+def draw_detection(image: np.ndarray, detection: Detection, truth: np.ndarray | None = None) -> np.ndarray:
+    """Copy of an (H, W, 3) uint8 RGB frame with the crop square, true rectangles (green, when given) and the
+    predicted grasps (opening edges red, jaws cyan; the best one thicker, each labelled with its rank)."""
+    import cv2
+
+    from jaxgrasp.data.transforms import warp_points
+    from jaxgrasp.grasp import grasps_to_rectangles
+
+    out = np.ascontiguousarray(image, dtype=np.uint8).copy()
+    s = detection.frame.image.shape[0]
+    corners = warp_points([[-0.5, -0.5], [s - 0.5, -0.5], [s - 0.5, s - 0.5], [-0.5, s - 0.5]],
+                          np.linalg.inv(detection.frame.matrix))
+    cv2.polylines(out, [np.round(corners).astype(np.int32)], True, CROP, 1, cv2.LINE_AA)
+    if truth is not None:
+        for rect in np.asarray(truth, dtype=np.float64).reshape(-1, 4, 2):
+            cv2.polylines(out, [np.round(rect).astype(np.int32)], True, TRUTH, 1, cv2.LINE_AA)
+    for rank, (g, rect) in reversed(list(enumerate(zip(detection.grasps, grasps_to_rectangles(detection.grasps))))):
+        p = [tuple(int(round(v)) for v in c) for c in rect]
+        thickness = 2 if rank == 0 else 1
+        for a, b, colour in ((0, 1, PREDICTED), (2, 3, PREDICTED), (1, 2, JAW), (3, 0, JAW)):
+            cv2.line(out, p[a], p[b], colour, thickness, cv2.LINE_AA)
+        cv2.putText(out, f"{rank + 1}:{g.quality:.2f}", (int(g.x) + 4, int(g.y) - 4), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.4, (255, 255, 0), 1, cv2.LINE_AA)
+    return out
+
+
+def predict_frame(detector: GraspDetector, out_dir: str | os.PathLike, name: str, *, depth=None, rgb=None,
+                  max_grasps: int = 5, depth_scale: float | None = None, truth: np.ndarray | None = None,
+                  inputs: Mapping[str, str] | None = None) -> dict:
+    """Detect on one frame and write ``<name>.grasps.json`` and ``<name>.grasps.png`` (grasps over the RGB
+    image, or over a grey view of the depth) into ``out_dir``; returns what the JSON holds plus the paths."""
+    import json
+    import pathlib
+
+    from jaxgrasp.data.images import depth_to_rgb, write_rgb
+
+    detection = detector.detect_frame(depth, rgb, max_grasps=max_grasps, depth_scale=depth_scale)
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if rgb is not None:
+        background = np.asarray(rgb)
+    else:
+        background = depth_to_rgb(detection.frame.depth if detection.frame.depth is not None else depth)
+    png, js = out / f"{name}.grasps.png", out / f"{name}.grasps.json"
+    write_rgb(png, draw_detection(background, detection, truth))
+    record = {"source": detector.source, "inputs": dict(inputs or {}), "frame_shape": list(detection.frame.frame_shape),
+              "input": detector.spec.to_dict(), "units": "pixels of the full frame (x = column, y = row); angle "
+              "in radians, positive anti-clockwise on screen; width = gripper opening, length = jaw size",
+              "grasps": grasps_to_json(detection.grasps)}
+    js.write_text(json.dumps(record, indent=1))
+    return dict(record, json=str(js), png=str(png))

@@ -1,0 +1,422 @@
+"""Exports of a checkpoint for a robot without JAX: torch state_dict, TorchScript or ONNX, each written only
+after it reproduces the JAX model.
+
+Every export is one model file plus a JSON sidecar at ``<file>.json`` that records the network (its spec and
+the torch mirror's constructor fields), the output order and the input spec the training used (channels,
+input_size, crop_size, crop policy, normalisation), so the robot side preprocesses exactly as training did
+(`jaxgrasp.frames`, `jaxgrasp.detect.GraspDetector.from_export`).
+
+The parity check runs the *written* file (read back from a temporary path: the safetensors/pt weights into a
+fresh mirror, the TorchScript file with ``torch.jit.load``, the ONNX file with onnxruntime when installed)
+on a sample input (a synthetic scene prepared like a camera frame) and compares every output map with the
+JAX model. Over the tolerance (1e-4) nothing is
+written: the temporary files are removed and `ParityError` says by how much and on which map. Otherwise the
+files are moved into place with ``os.replace`` (atomic on one file system).
+
+The JAX side is imported inside the functions that need it; `load_export` and everything it calls use torch
+(or onnxruntime) and numpy only, so a robot can load an export without JAX installed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import pathlib
+import uuid
+import warnings
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from jaxgrasp.frames import InputSpec, decode_distance, input_spec_from_config
+from jaxgrasp.grasp import WIDTH_SCALE
+
+FORMATS = ("torch", "torchscript", "onnx")
+SUFFIXES = {"torch": ".safetensors", "torchscript": ".torchscript.pt", "onnx": ".onnx"}
+WEIGHT_SUFFIXES = {".safetensors": "safetensors", ".pt": "pt", ".pth": "pt"}
+TOLERANCE = 1e-4
+SIDECAR_VERSION = 1
+ONNX_INPUT = "image"
+TORCHSCRIPT_EXTRA = "jaxgrasp.json"  # the sidecar, embedded too, so torch.jit.load alone recovers it
+
+# The three lines that load a 'torch' export without JAX (README "On a robot"); {sidecar}/{weights} are paths.
+TORCH_SNIPPET = """\
+import json; from safetensors.torch import load_file; from jaxgrasp.torch.networks import from_config
+net = from_config(json.load(open("{sidecar}"))).eval()
+net.load_state_dict(load_file("{weights}"))  # net(x): x (B, C, S, S) float32 -> ({outputs})"""
+TORCH_PT_SNIPPET = """\
+import json, torch; from jaxgrasp.torch.networks import from_config
+net = from_config(json.load(open("{sidecar}"))).eval()
+net.load_state_dict(torch.load("{weights}", weights_only=True))"""
+TORCHSCRIPT_SNIPPET = 'import torch; net = torch.jit.load("{weights}").eval()'
+ONNX_SNIPPET = ('import onnxruntime; session = onnxruntime.InferenceSession("{weights}")  '
+                '# session.run(None, {{"image": x}})')
+
+
+class ExportError(ValueError):
+    """An export that cannot be written or read (format, path, a missing sidecar or package)."""
+
+
+class ParityError(ExportError):
+    """An exported model whose outputs differ from the JAX model's by more than the tolerance."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ExportResult:
+    path: pathlib.Path
+    sidecar: pathlib.Path
+    format: str
+    max_abs_diff: float
+    tolerance: float
+    checked: str  # what ran in the parity check
+    input_spec: InputSpec
+    input_source: str
+    step: int
+    network: dict
+    snippet: str
+
+
+@dataclasses.dataclass(frozen=True)
+class ExportedModel:
+    """A loaded export: ``predict`` maps an NHWC float32 batch to jaxgrasp's dict of NHWC maps."""
+
+    path: pathlib.Path
+    format: str
+    sidecar: dict
+    predict: Callable[[np.ndarray], dict[str, np.ndarray]]
+
+
+# ------------------------------------------------------------------------------------- JAX side
+
+
+def read_checkpoint(directory: str | os.PathLike, step: int | str | None = None) -> tuple[dict, dict, dict | None, int]:
+    """(network spec, variables, stored config or None, step) of a checkpoint; ``step`` None or 'best': the
+    best step by validation accuracy when the run recorded one, else the latest (an import has no metrics)."""
+    from jaxgrasp.checkpoint import CheckpointError, CheckpointStore, load_network
+
+    with CheckpointStore(directory, read_only=True) as store:
+        if step in (None, "best"):
+            resolved = store.best_step() if store.best_step() is not None else store.latest_step()
+        elif step == "latest":
+            resolved = store.latest_step()
+        else:
+            resolved = int(step)
+        if resolved is None:
+            raise CheckpointError(f"{store.directory}: holds no finished checkpoint")
+    network, variables, config = load_network(directory, resolved)
+    return network, variables, config, int(resolved)
+
+
+def read_for_inference(directory: str | os.PathLike, step: int | str | None = None):
+    """`read_checkpoint` plus the input spec of its config (and where that came from), checked against the
+    network's input channels: (network, variables, spec, spec source, step)."""
+    from jaxgrasp import models
+
+    network, variables, config, resolved = read_checkpoint(directory, step)
+    spec, source = input_spec_from_config(config)
+    model = models.build_from_spec(network)
+    if model.in_channels != spec.in_channels:
+        raise ExportError(f"{directory}: the network takes {model.in_channels} input channel(s), but the input "
+                          f"spec of its config ({source}) is {'+'.join(spec.channels)} ({spec.in_channels})")
+    return network, variables, spec, source, resolved
+
+
+@functools.lru_cache(maxsize=8)
+def _jax_forward(spec_json: str):
+    import jax
+
+    from jaxgrasp import models
+
+    model = models.build_from_spec(json.loads(spec_json))
+    return jax.jit(lambda v, x: model.apply(v, x, train=False))
+
+
+def jax_forward(network: Mapping[str, Any]):
+    """The jitted eval forward ``(variables, x) -> maps`` of a network spec, one per spec per process."""
+    return _jax_forward(json.dumps(network, sort_keys=True))
+
+
+def torch_mirror(network: Mapping[str, Any], variables: Mapping[str, Any]):
+    """The eval-mode torch mirror of ``network`` holding ``variables`` (what every format exports)."""
+    from jaxgrasp.torch.convert import jax_to_torch
+    from jaxgrasp.torch.networks import mirror
+
+    net = mirror(network)
+    net.load_state_dict(jax_to_torch(variables, network), strict=True)
+    return net.eval()
+
+
+def sample_input(spec: InputSpec, seed: int = 0) -> np.ndarray:
+    """A (1, S, S, C) input for the parity check: synthetic scene ``seed`` (640x480 depth and RGB) cropped and
+    normalised with the training transforms, so the network sees values like a real frame's (a trained net
+    can answer noise with maps in the thousands, where float32 rounding alone exceeds 1e-4)."""
+    from jaxgrasp.data.depth import inpaint_depth
+    from jaxgrasp.data.synthetic import generate_sample
+    from jaxgrasp.data.transforms import crop_centre, input_image, sample_matrix, warp_image
+
+    scene = generate_sample(int(seed), 0)
+    matrix = sample_matrix(crop_centre(scene.depth.shape, spec.crop_size), spec.crop_size, spec.input_size)
+    size = (spec.input_size, spec.input_size)
+    depth = warp_image(inpaint_depth(scene.depth), matrix, size) if "depth" in spec.channels else None
+    rgb = warp_image(scene.rgb, matrix, size) if "rgb" in spec.channels else None
+    return input_image(depth, rgb)[None]
+
+
+def default_out(ckpt: str | os.PathLike, fmt: str) -> pathlib.Path:
+    """Next to the checkpoint: checkpoints/cornell.ckpt -> checkpoints/cornell.safetensors (torch),
+    cornell.torchscript.pt, cornell.onnx."""
+    ckpt = pathlib.Path(ckpt).absolute()
+    stem = ckpt.name[: -len(".ckpt")] if ckpt.name.endswith(".ckpt") else ckpt.name
+    return ckpt.parent / (stem + SUFFIXES[fmt])
+
+
+def sidecar_path(path: str | os.PathLike) -> pathlib.Path:
+    path = pathlib.Path(path)
+    return path.with_name(path.name + ".json")
+
+
+def export_checkpoint(ckpt: str | os.PathLike, fmt: str = "torch", out: str | os.PathLike | None = None, *,
+                      step: int | str | None = None, tolerance: float = TOLERANCE, seed: int = 0) -> ExportResult:
+    """Write ``ckpt`` as ``fmt`` ('torch', 'torchscript', 'onnx') to ``out`` (default: `default_out`) and its
+    sidecar, after the parity check; see the module docstring. A 'torch' export writes safetensors unless
+    ``out`` ends in .pt/.pth."""
+    from jaxgrasp import models
+    from jaxgrasp.torch.networks import mirror_fields
+
+    if fmt not in FORMATS:
+        raise ExportError(f"format {fmt!r}: expected one of {', '.join(FORMATS)}")
+    network, variables, spec, source, resolved = read_for_inference(ckpt, step)
+    model = models.build_from_spec(network)
+    out = pathlib.Path(out).absolute() if out is not None else default_out(ckpt, fmt)
+    if out.is_dir():
+        out = out / default_out(ckpt, fmt).name
+    weights = _weights_kind(out) if fmt == "torch" else fmt
+    names = list(models.output_names(model.head))
+    sidecar = {
+        "jaxgrasp_export": SIDECAR_VERSION, "format": fmt, "weights": weights, "file": out.name,
+        "network": network, "mirror": mirror_fields(model), "outputs": names,
+        "layout": "input (B, C, S, S) float32, channels as 'input.channels' (depth, then R, G, B); outputs NCHW "
+                  "in the order of 'outputs'",
+        "input": spec.to_dict(), "input_source": source,
+        "decode": {"width_scale": WIDTH_SCALE, "threshold": 0.2, "min_distance": decode_distance(spec)},
+        "checkpoint": str(pathlib.Path(ckpt).absolute()), "step": resolved,
+    }
+
+    x = sample_input(spec, seed)
+    reference = {k: np.asarray(v) for k, v in jax_forward(network)(variables, x).items()}
+    net = torch_mirror(network, variables)
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    temps = [_temp_path(out), _temp_path(sidecar_path(out))]
+    try:
+        checked = _WRITERS[fmt](net, temps[0], sidecar)
+        predict = _predictor(fmt, temps[0], sidecar) if checked is None else _torch_predict(net, names)
+        diff, where = _max_abs_diff(reference, predict(x))
+        what = checked or f"the written {fmt} file"
+        if not diff <= tolerance:  # also catches NaN
+            raise ParityError(f"{out}: parity check failed, nothing written: max |export - JAX| = {diff:.3g} on "
+                              f"output '{where}' ({what}, synthetic scene {seed} at {spec.input_size} px), "
+                              f"tolerance {tolerance:g}")
+        sidecar["parity"] = {"max_abs_diff": diff, "tolerance": tolerance, "checked": what,
+                             "input": f"jaxgrasp.data.synthetic.generate_sample({seed}, 0), prepared as 'input'",
+                             "input_shape": list(x.shape)}
+        temps[1].write_text(json.dumps(sidecar, indent=1))
+        os.replace(temps[0], out)
+        os.replace(temps[1], sidecar_path(out))
+    finally:
+        for temp in temps:
+            temp.unlink(missing_ok=True)
+    template = {"safetensors": TORCH_SNIPPET, "pt": TORCH_PT_SNIPPET, "torchscript": TORCHSCRIPT_SNIPPET,
+                "onnx": ONNX_SNIPPET}[weights]
+    snippet = template.format(sidecar=sidecar_path(out), weights=out, outputs=", ".join(names))
+    return ExportResult(path=out, sidecar=sidecar_path(out), format=fmt, max_abs_diff=diff, tolerance=tolerance,
+                        checked=what, input_spec=spec, input_source=source, step=resolved, network=network,
+                        snippet=snippet)
+
+
+def _weights_kind(out: pathlib.Path) -> str:
+    kind = WEIGHT_SUFFIXES.get(out.suffix.lower())
+    if kind is None:
+        raise ExportError(f"{out}: a torch export's name must end in .safetensors (the default) or .pt/.pth "
+                          f"(torch.save), not {out.suffix!r}")
+    return kind
+
+
+def _temp_path(final: pathlib.Path) -> pathlib.Path:
+    """A fresh name beside ``final`` (same file system, so os.replace is atomic); the writer creates it."""
+    return final.with_name(f".{final.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+
+
+def _max_abs_diff(reference: Mapping[str, np.ndarray], got: Mapping[str, np.ndarray]) -> tuple[float, str]:
+    if set(reference) != set(got):
+        raise ParityError(f"parity check failed, nothing written: export outputs {sorted(got)} differ from the "
+                          f"JAX model's {sorted(reference)}")
+    worst, where = 0.0, ""
+    for key, ref in reference.items():
+        if np.shape(got[key]) != ref.shape:
+            raise ParityError(f"parity check failed, nothing written: export output '{key}' has shape "
+                              f"{np.shape(got[key])}, JAX gives {ref.shape}")
+        diff = float(np.max(np.abs(np.asarray(got[key], np.float64) - ref)))
+        if np.isnan(diff):
+            return diff, key
+        if diff > worst:
+            worst, where = diff, key
+    return worst, where
+
+
+# ---------------------------------------------------------------------------------------- writers
+# Each writes the model file to `path`; it returns None when the parity check should run that file, or a
+# description of what it checks instead (ONNX without onnxruntime).
+
+
+def _write_torch(net, path: pathlib.Path, sidecar: dict) -> None:
+    import torch
+
+    state = {k: v.detach().contiguous() for k, v in net.state_dict().items()}
+    if sidecar["weights"] == "safetensors":
+        from safetensors.torch import save_file
+
+        save_file(state, os.fspath(path), metadata={"jaxgrasp": "torch mirror state_dict; see the .json sidecar"})
+    else:
+        torch.save(state, os.fspath(path))
+
+
+def _write_torchscript(net, path: pathlib.Path, sidecar: dict) -> None:
+    import torch
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # TorchScript's deprecation notices
+        scripted = torch.jit.script(net)
+        torch.jit.save(scripted, os.fspath(path), _extra_files={TORCHSCRIPT_EXTRA: json.dumps(sidecar)})
+
+
+def _write_onnx(net, path: pathlib.Path, sidecar: dict) -> str | None:
+    import torch
+
+    spec = InputSpec.from_dict(sidecar["input"])
+    names = sidecar["outputs"]
+    dummy = torch.zeros(1, spec.in_channels, spec.input_size, spec.input_size)
+    kwargs = dict(input_names=[ONNX_INPUT], output_names=names, opset_version=17,
+                  dynamic_axes={n: {0: "batch"} for n in [ONNX_INPUT, *names]})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript-based exporter's deprecation notice
+        try:  # the TorchScript-based exporter: no onnxscript needed
+            torch.onnx.export(net, (dummy,), os.fspath(path), dynamo=False, **kwargs)
+        except TypeError:  # a torch without the dynamo switch has only that exporter
+            torch.onnx.export(net, (dummy,), os.fspath(path), **kwargs)
+    try:
+        import onnx
+    except ImportError:
+        onnx = None
+    if onnx is not None:
+        onnx.checker.check_model(os.fspath(path))
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        return ("the torch module that was exported; onnxruntime is not installed, so the .onnx file itself "
+                "was not run (pip install 'jaxgrasp[onnx]')")
+    return None
+
+
+_WRITERS = {"torch": _write_torch, "torchscript": _write_torchscript, "onnx": _write_onnx}
+
+
+# ------------------------------------------------------------------------------- loading (no JAX)
+
+
+def _torch_predict(module, names) -> Callable[[np.ndarray], dict[str, np.ndarray]]:
+    import torch
+
+    def predict(x: np.ndarray) -> dict[str, np.ndarray]:
+        inp = torch.from_numpy(np.ascontiguousarray(np.asarray(x, np.float32).transpose(0, 3, 1, 2)))
+        with torch.no_grad():
+            outs = module(inp)
+        return {k: v.numpy().transpose(0, 2, 3, 1) for k, v in zip(names, outs)}
+
+    return predict
+
+
+def _predictor(fmt: str, path: pathlib.Path, sidecar: Mapping[str, Any]) -> Callable[[np.ndarray], dict]:
+    names = list(sidecar["outputs"])
+    if fmt == "torch":
+        import torch
+
+        from jaxgrasp.torch.networks import from_config
+
+        if sidecar["weights"] == "safetensors":
+            from safetensors.torch import load_file
+
+            state = load_file(os.fspath(path))
+        else:
+            state = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
+        net = from_config(sidecar)
+        net.load_state_dict(state, strict=True)
+        return _torch_predict(net.eval(), names)
+    if fmt == "torchscript":
+        import torch
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch.jit.load's deprecation notice
+            module = torch.jit.load(os.fspath(path), map_location="cpu")
+        return _torch_predict(module.eval(), names)
+    if fmt == "onnx":
+        try:
+            import onnxruntime
+        except ImportError:
+            raise ExportError(f"{path}: running an ONNX export needs onnxruntime: pip install 'jaxgrasp[onnx]'"
+                              ) from None
+        session = onnxruntime.InferenceSession(os.fspath(path), providers=["CPUExecutionProvider"])
+
+        def predict(x: np.ndarray) -> dict[str, np.ndarray]:
+            inp = np.ascontiguousarray(np.asarray(x, np.float32).transpose(0, 3, 1, 2))
+            outs = session.run(names, {ONNX_INPUT: inp})
+            return {k: v.transpose(0, 2, 3, 1) for k, v in zip(names, outs)}
+
+        return predict
+    raise ExportError(f"{path}: unknown export format {fmt!r}; expected one of {', '.join(FORMATS)}")
+
+
+def read_sidecar(path: str | os.PathLike) -> dict:
+    """The JSON sidecar of an export (``<file>.json``; for TorchScript also the copy inside the file)."""
+    path = pathlib.Path(path)
+    side = sidecar_path(path)
+    if side.is_file():
+        try:
+            data = json.loads(side.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ExportError(f"{side}: unreadable export sidecar ({exc})") from exc
+    else:
+        data = _embedded_sidecar(path)
+        if data is None:
+            raise ExportError(f"{path}: no sidecar {side.name} beside it; it records the network and the input "
+                              f"spec the export needs (write exports with python -m train.export)")
+    if data.get("jaxgrasp_export") != SIDECAR_VERSION or data.get("format") not in FORMATS:
+        raise ExportError(f"{side}: not a jaxgrasp export sidecar of version {SIDECAR_VERSION}")
+    return data
+
+
+def _embedded_sidecar(path: pathlib.Path) -> dict | None:
+    if not path.is_file() or path.suffix == ".onnx":
+        return None
+    try:
+        import torch
+
+        extra = {TORCHSCRIPT_EXTRA: ""}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.jit.load(os.fspath(path), map_location="cpu", _extra_files=extra)
+        return json.loads(extra[TORCHSCRIPT_EXTRA]) if extra[TORCHSCRIPT_EXTRA] else None
+    except Exception:  # not a TorchScript archive
+        return None
+
+
+def load_export(path: str | os.PathLike) -> ExportedModel:
+    """An export of `export_checkpoint` ready to run: torch (or onnxruntime) and numpy only, no JAX."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ExportError(f"{path}: no such export file (write one with python -m train.export)")
+    sidecar = read_sidecar(path)
+    return ExportedModel(path=path, format=sidecar["format"], sidecar=sidecar,
+                         predict=_predictor(sidecar["format"], path, sidecar))

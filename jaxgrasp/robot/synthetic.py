@@ -1,0 +1,84 @@
+"""Synthetic eye-in-hand pose sets with a known camera mount, for tests and the calibration demo.
+
+Scene: a marker board lies on the table 0.55 m in front of the robot base (z up); the camera, mounted on
+the end effector by the known T_end_cam, looks at it from 0.35-0.6 m, tilted up to 35 deg off vertical
+from a random side and rolled +-60 deg about its optical axis (the spread a careful manual or scripted
+calibration run covers). Marker poses get the detector's noise: a random rotation of N(0, sigma) per
+axis (rotation vector, degrees) and N(0, sigma) per axis on the translation (mm); end-effector poses can
+get robot noise the same way (0 by default: robot kinematics repeat to ~0.05 mm).
+
+"Moderate noise" here is 0.05 deg and 0.3 mm per axis (standard deviations) on the marker pose, i.e. a
+rotation error of ~0.08 deg and a translation error of ~0.5 mm in size: about what a ChArUco board of
+~20-30 mm squares detected at ~0.45 m by a 640x480 camera (1/4-1/2 px corner noise) gives.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from jaxgrasp.robot.transforms import invert, make_transform
+
+MODERATE_ROTATION_NOISE_DEG = 0.05
+MODERATE_TRANSLATION_NOISE_MM = 0.3
+
+# A D435-like camera mount on a parallel-jaw hand: 6 cm to the side, 5 cm forward, turned 90 deg about the
+# flange axis and tilted 5 deg so it sees between the fingers.
+DEFAULT_T_END_CAM = make_transform(Rotation.from_euler("zx", [90.0, -5.0], degrees=True).as_matrix(),
+                                   [0.06, -0.015, 0.05])
+DEFAULT_T_BASE_MARKER = make_transform(Rotation.from_euler("z", 12.0, degrees=True).as_matrix(), [0.55, 0.05, 0.0])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PoseSet:
+    """End-effector poses T_base_end_i and marker poses T_cam_marker_i (each (N, 4, 4)); the truth when known."""
+
+    end_poses: np.ndarray
+    marker_poses: np.ndarray
+    T_end_cam: np.ndarray | None = None
+    T_base_marker: np.ndarray | None = None
+
+
+def synthetic_poses(n: int = 15, seed: int = 0, *, rotation_noise_deg: float = MODERATE_ROTATION_NOISE_DEG,
+                    translation_noise_mm: float = MODERATE_TRANSLATION_NOISE_MM, robot_rotation_noise_deg: float = 0.0,
+                    robot_translation_noise_mm: float = 0.0, T_end_cam=None, T_base_marker=None) -> PoseSet:
+    """n noisy eye-in-hand poses of the scene above, deterministic in `seed`; the truth is kept in the set."""
+    if n < 1:
+        raise ValueError(f"synthetic_poses: n must be positive, got {n}")
+    rng = np.random.default_rng(seed)
+    X = DEFAULT_T_END_CAM if T_end_cam is None else np.asarray(T_end_cam, dtype=np.float64)
+    W = DEFAULT_T_BASE_MARKER if T_base_marker is None else np.asarray(T_base_marker, dtype=np.float64)
+    X_inv = invert(X)
+    end, marker = [], []
+    for _ in range(n):
+        tilt, azimuth = np.radians(rng.uniform(0.0, 35.0)), rng.uniform(0.0, 2 * np.pi)
+        distance = rng.uniform(0.35, 0.6)
+        offset = np.array([np.sin(tilt) * np.cos(azimuth), np.sin(tilt) * np.sin(azimuth), np.cos(tilt)])
+        eye = W[:3, 3] + distance * (W[:3, :3] @ offset)  # above the board, about its normal (z)
+        target = W[:3, 3] + rng.normal(0.0, 0.03, 3)  # look near, not exactly at, the board centre
+        T_base_cam = make_transform(_look_at(eye, target, rng.uniform(-60.0, 60.0)), eye)
+        E = T_base_cam @ X_inv
+        M = invert(T_base_cam) @ W
+        end.append(_perturb(E, rng, robot_rotation_noise_deg, robot_translation_noise_mm))
+        marker.append(_perturb(M, rng, rotation_noise_deg, translation_noise_mm))
+    return PoseSet(np.stack(end), np.stack(marker), X.copy(), W.copy())
+
+
+def _look_at(eye, target, roll_deg: float) -> np.ndarray:
+    """Camera rotation (optical frame: z forward, y down the image) looking from eye at target, rolled."""
+    z = np.asarray(target, dtype=np.float64) - eye
+    z /= np.linalg.norm(z)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(ref, z)
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z], axis=1)
+    return R @ Rotation.from_euler("z", roll_deg, degrees=True).as_matrix()
+
+
+def _perturb(T, rng, rotation_deg: float, translation_mm: float) -> np.ndarray:
+    if rotation_deg == 0 and translation_mm == 0:
+        return T
+    dR = Rotation.from_rotvec(np.radians(rng.normal(0.0, rotation_deg, 3))).as_matrix()
+    return make_transform(dR @ T[:3, :3], T[:3, 3] + rng.normal(0.0, translation_mm / 1000.0, 3))

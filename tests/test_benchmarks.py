@@ -1,0 +1,71 @@
+"""Smoke runs of the benchmark scripts (--quick) in subprocesses: they finish and their JSON has every section."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import jax
+import pytest
+
+BENCH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
+STATS = {"median_ms", "q1_ms", "q3_ms", "min_ms", "max_ms", "repeats"}
+IMPLS = {"jax", "torch-nchw", "torch-channels_last"}
+ENV_KEYS = {"device", "cores", "allocator", "jax", "jaxlib", "flax", "torch", "torch_threads"}
+
+
+def run_quick(script: str, tmp_path) -> dict:
+    pytest.importorskip("torch")
+    out = tmp_path / f"{script}.json"
+    env = dict(os.environ)
+    cache = jax.config.jax_compilation_cache_dir  # the test session's (conftest): reruns skip compiles
+    if cache:
+        env.setdefault("JAX_COMPILATION_CACHE_DIR", cache)
+    # One torch thread: the smoke run must not depend on the machine being idle (2 OpenMP threads on a busy
+    # 2-core machine stall for seconds).
+    proc = subprocess.run([sys.executable, str(BENCH / f"{script}.py"), "--quick", "--threads", "1", "--out", str(out)],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"wrote {out}" in proc.stdout
+    for word in ("device", "cores", "allocator", "jax", "jaxlib", "flax", "torch"):
+        assert word in proc.stdout
+    return json.loads(out.read_text())
+
+
+def test_inference_quick(tmp_path):
+    r = run_quick("inference", tmp_path)
+    assert r["benchmark"] == "inference" and r["quick"] is True
+    assert ENV_KEYS <= set(r["environment"]) and r["environment"]["torch_threads"] == 1
+    assert r["matmul"]["flops_per_s"] > 1e8
+    assert len(r["forward"]) == 2  # quick: one network, batch 1 and 2
+    for row in r["forward"]:
+        assert set(row["stats"]) == IMPLS and all(STATS <= set(v) for v in row["stats"].values())
+        assert set(row["images_per_s"]) == IMPLS
+        assert row["compile_s"] > 0 and row["flops_per_image"] > 1e6
+        assert row["ratio_jax_over_best_torch"] > 0 and 0 < row["jax_fraction_of_matmul"]
+        assert row["max_abs_diff_jax_torch"] < 1e-3  # the same weights in both libraries
+    dec = r["decode"]
+    assert {"host (scipy)", "device float64", "device float32"} <= set(dec["per_image"])
+    assert dec["device_float64_matches_host"] is True
+    assert "rows" in r["detect"] or "skipped" in r["detect"]
+    if "rows" in r["detect"]:
+        assert "error" not in r["detect"], r["detect"].get("error")
+        assert r["detect"]["rows"] and STATS <= set(r["detect"]["rows"][0])
+    assert [(s["height"], s["width"]) for s in r["scaling"]] == [(32, 32), (64, 64)]
+    m = r["malloc"]["configs"]
+    assert set(m) == {"stock glibc", "env MALLOC_*", "mallopt in-process"}
+    assert m["stock glibc"]["allocator"] == "glibc (defaults)"
+    assert m["env MALLOC_*"]["allocator"].startswith("glibc, env MALLOC_MMAP_MAX_=0")
+    assert m["mallopt in-process"]["allocator"].startswith("glibc, mallopt(M_MMAP_MAX=0")
+    assert all(c["jax_ms"] > 0 and c["torch_nchw_ms"] > 0 for c in m.values())
+
+
+def test_train_throughput_quick(tmp_path):
+    r = run_quick("train_throughput", tmp_path)
+    assert r["benchmark"] == "train_throughput" and ENV_KEYS <= set(r["environment"])
+    (row,) = r["train_step"]
+    assert set(row["stats"]) == IMPLS and set(row["images_per_s"]) == IMPLS
+    assert row["compile_s"] > 0 and all(v > 0 for v in row["images_per_s"].values())
+    assert [p["workers"] for p in r["pipeline"]] == [0, 1, 2]
+    assert all(p["images_per_s"] > 0 and p["bound"] in ("data", "compute") for p in r["pipeline"])

@@ -1,0 +1,223 @@
+"""jaxgrasp.detect / jaxgrasp.frames and train.predict: one camera frame in, full-frame grasps out, the same
+through JAX and through a torch export (which runs without JAX), with clear errors for frames it cannot take."""
+
+import json
+import math
+import pathlib
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from jaxgrasp import export  # noqa: E402
+from jaxgrasp.checkpoint import save_variables  # noqa: E402
+from jaxgrasp.data.images import write_depth  # noqa: E402
+from jaxgrasp.data.synthetic import generate_sample  # noqa: E402
+from jaxgrasp.detect import GraspDetector, grasps_to_json  # noqa: E402
+from jaxgrasp.frames import FrameError, InputSpec, read_depth_file  # noqa: E402
+from jaxgrasp.training.evaluate import decode_distance  # noqa: E402
+
+torch.set_num_threads(2)
+REPO = pathlib.Path(__file__).resolve().parents[1]
+from tiny_nets import SPEC, tiny_variables  # noqa: E402
+CONFIG = {"use_depth": True, "use_rgb": False, "input_size": 64, "crop_size": 200, "crop": "centre"}
+SCALE = 200 / 64  # frame pixels per input pixel
+ALL_PEAKS = dict(threshold=-math.inf)  # a random net's quality sits near 0: decode its peaks regardless
+
+
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """(checkpoint dir, its torch export result)."""
+    directory = tmp_path_factory.mktemp("detect") / "tiny.ckpt"
+    save_variables(directory, tiny_variables(), SPEC, config=CONFIG)
+    return directory, export.export_checkpoint(directory, "torch")
+
+
+@pytest.fixture(scope="module")
+def jax_detector(tiny):
+    return GraspDetector.from_checkpoint(tiny[0], **ALL_PEAKS)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return generate_sample(0, 0)  # 640x480 depth in metres and RGB
+
+
+def _assert_same_grasps(a, b):
+    assert len(a) == len(b) >= 2
+    for g, h in zip(a, b):
+        assert abs(g.x - h.x) <= 1.0 and abs(g.y - h.y) <= 1.0
+        assert abs(g.angle - h.angle) < 1e-3 and abs(g.width - h.width) < 1e-2 and abs(g.quality - h.quality) < 1e-4
+
+
+def test_jax_and_torch_export_give_the_same_grasps(tiny, jax_detector, scene):
+    ckpt, exported = tiny
+    by_jax = jax_detector.detect(depth=scene.depth, rgb=scene.rgb, max_grasps=5)
+    by_torch = GraspDetector.from_export(exported.path, **ALL_PEAKS).detect(depth=scene.depth, max_grasps=5)
+    _assert_same_grasps(by_jax, by_torch)
+    assert [g.quality for g in by_jax] == sorted((g.quality for g in by_jax), reverse=True)
+    # full-frame pixels: every centre inside the 200-px centre crop of the 640x480 frame
+    assert all(220 - 1 <= g.x <= 420 and 140 - 1 <= g.y <= 340 for g in by_jax)
+    assert abs(by_jax[0].width - 0.2 * 150 * SCALE) < 0.35 * 150 * SCALE  # width bias 0.2 -> ~94 px, not ~30
+
+
+def test_export_detects_in_a_process_without_jax(tiny, jax_detector, scene, tmp_path):
+    """The printed snippet and GraspDetector.from_export run with no JAX module ever imported."""
+    ckpt, exported = tiny
+    np.save(tmp_path / "depth.npy", scene.depth)
+    code = exported.snippet + f"""
+import json, sys, numpy as np
+from jaxgrasp.detect import GraspDetector, grasps_to_json
+grasps = GraspDetector.from_export({str(exported.path)!r}, threshold=-float("inf")).detect(
+    depth=np.load({str(tmp_path / 'depth.npy')!r}), max_grasps=5)
+jax = sorted(m for m in sys.modules if m.split(".")[0] in ("jax", "jaxlib", "flax", "orbax"))
+print(json.dumps({{"grasps": grasps_to_json(grasps), "jax_modules": jax, "net": type(net).__name__}}))
+"""
+    run = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    result = json.loads(run.stdout.splitlines()[-1])
+    assert result["jax_modules"] == [] and result["net"] == "GraspSqueezeNetTorch"
+    by_jax = jax_detector.detect(depth=scene.depth, max_grasps=5)
+    from jaxgrasp.grasp import Grasp
+
+    _assert_same_grasps(by_jax, [Grasp(**{k: v for k, v in g.items() if k != "angle_deg"}) for g in result["grasps"]])
+
+
+def _fake_maps(peak_rc=(20, 40), angle=0.3, width=0.2, size=64):
+    """A predict function whose maps hold one quality blob at input pixel `peak_rc` (row, col)."""
+    rows, cols = np.mgrid[:size, :size]
+    quality = np.exp(-((rows - peak_rc[0]) ** 2 + (cols - peak_rc[1]) ** 2) / (2 * 3.0 ** 2))
+
+    def predict(x):
+        assert x.shape == (1, size, size, 1) and x.dtype == np.float32
+        full = lambda v: np.broadcast_to(np.asarray(v, np.float32), (1, size, size, 1))  # noqa: E731
+        return {"quality": full(quality[..., None]), "cos": full(math.cos(2 * angle)),
+                "sin": full(math.sin(2 * angle)), "width": full(width)}
+
+    return predict
+
+
+@pytest.mark.parametrize("frame", [(480, 640), (720, 1280), (300, 300)])
+def test_grasps_come_back_in_full_frame_pixels(frame):
+    detector = GraspDetector(predict=_fake_maps(), spec=InputSpec(("depth",), 64, 200), source="injected maps")
+    (g,) = detector.detect(depth=np.full(frame, 0.7, np.float32), max_grasps=3)
+    h, w = frame
+    cx, cy = (w - 200) // 2 + 99.5, (h - 200) // 2 + 99.5  # centre of the crop in the frame
+    assert g.x == pytest.approx(cx + (40 - 31.5) * SCALE, abs=1e-6)
+    assert g.y == pytest.approx(cy + (20 - 31.5) * SCALE, abs=1e-6)
+    assert g.angle == pytest.approx(0.3, abs=1e-6)
+    assert g.width == pytest.approx(0.2 * 150 * SCALE, rel=1e-6) and g.length == pytest.approx(g.width / 2)
+    assert g.quality == pytest.approx(9 / 13, abs=1e-3)  # the blob (sigma 3) after GG-CNN's sigma-2 smoothing
+
+
+def _object_detector(input_size=64, crop_size=200):
+    """Quality = how far a pixel stands above the mean depth of the crop: the peak is the nearest object."""
+    def predict(x):
+        q = -x[..., :1] * 10
+        zero = np.zeros_like(q)
+        return {"quality": q, "cos": zero + 1, "sin": zero, "width": zero + 0.1}
+
+    return GraspDetector(predict=predict, spec=InputSpec(("depth",), input_size, crop_size), source="depth peak")
+
+
+def test_a_known_object_is_found_where_it_is_in_the_frame():
+    depth = np.full((480, 640), 0.7, np.float32)
+    cv2.circle(depth, (372, 201), 14, 0.62, -1)  # a 14-px disc 8 cm above the table, off the frame centre
+    depth[::7, ::5] = np.nan  # sensor holes: in-painted as the readers do
+    depth[300:305] = 0.0
+    (g,) = _object_detector().detect(depth=depth, max_grasps=1)
+    assert abs(g.x - 372) <= SCALE / 2 + 0.5 and abs(g.y - 201) <= SCALE / 2 + 0.5
+    # millimetres as integers with depth_scale give the same grasp as metres
+    (h,) = _object_detector().detect(depth=np.nan_to_num(depth * 1000).astype(np.uint16), depth_scale=0.001,
+                                     max_grasps=1)
+    assert (h.x, h.y) == (g.x, g.y)
+
+
+def test_peak_spacing_matches_evaluation():
+    from jaxgrasp.frames import decode_distance as frame_distance
+
+    for size, crop in ((64, 200), (128, 300), (300, 300), (96, 250)):
+        assert frame_distance(InputSpec(input_size=size, crop_size=crop)) == decode_distance(size, crop)
+
+
+H, W = 480, 640
+GOOD = np.full((H, W), 0.7, np.float32)
+RGB = np.zeros((H, W, 3), np.uint8)
+
+
+@pytest.mark.parametrize("kwargs, channels, match", [
+    (dict(depth=np.zeros((H, W, 3), np.float32)), ("depth",), r"depth must be an \(H, W\) array in metres"),
+    (dict(depth=np.full((H, W), 700, np.uint16)), ("depth",), r"integer dtype uint16.*depth_scale=0\.001"),
+    (dict(depth=np.full((H, W), np.nan, np.float32)), ("depth",), "no valid pixel: all NaN"),
+    (dict(depth=GOOD * 1000), ("depth",), r"median is 700\.0: this looks like millimetres.*depth_scale=0\.001"),
+    (dict(depth=GOOD.astype(bool)), ("depth",), "float array in metres, got dtype bool"),
+    (dict(depth=GOOD, rgb=RGB.astype(np.float32) / 255), ("depth", "rgb"), r"uint8 in 0\.\.255, got dtype float32"),
+    (dict(depth=GOOD, rgb=np.zeros((H, W, 4), np.uint8)), ("depth", "rgb"), r"rgb\[:, :, :3\]"),
+    (dict(rgb=np.zeros((H, W), np.uint8)), ("rgb",), "grey"),
+    (dict(depth=GOOD, rgb=np.zeros((H, W - 1, 3), np.uint8)), ("depth", "rgb"), r"depth \(480, 640\) and rgb "
+                                                                                r"\(480, 639\) differ in size"),
+    (dict(rgb=RGB), ("depth",), "trained on depth but depth was not given"),
+    (dict(depth=GOOD), ("depth", "rgb"), "trained on depth \\+ rgb but rgb was not given"),
+    (dict(depth=GOOD[:150]), ("depth",), "frame 640x150 is smaller than the 200-px square crop"),
+])
+def test_frame_checks_raise_clear_errors(kwargs, channels, match):
+    detector = GraspDetector(predict=None, spec=InputSpec(channels, 64, 200), source="checks only")
+    with pytest.raises(FrameError, match=match):
+        detector.detect(**kwargs)
+
+
+def test_depth_files_of_each_kind_read(tmp_path):
+    depth = np.random.default_rng(0).uniform(0.5, 0.8, (480, 640)).astype(np.float32)
+    write_depth(tmp_path / "d.tiff", depth)
+    np.save(tmp_path / "d.npy", depth)
+    cv2.imwrite(str(tmp_path / "d.png"), (depth * 1000).astype(np.uint16))
+    (tmp_path / "pcd0001.txt").write_text("FIELDS x y z rgb index\nDATA ascii\n0 0 700 0 641\n0 300 400 0 5\n")
+    np.testing.assert_array_equal(read_depth_file(tmp_path / "d.tiff"), depth)
+    np.testing.assert_array_equal(read_depth_file(tmp_path / "d.npy"), depth)
+    assert read_depth_file(tmp_path / "d.png").dtype == np.uint16  # raw units: detect needs depth_scale
+    pcd = read_depth_file(tmp_path / "pcd0001.txt")
+    assert pcd.shape == (480, 640) and pcd[1, 1] == pytest.approx(0.7) and pcd[0, 5] == pytest.approx(0.5)
+    (tmp_path / "d.exr").write_bytes(b"x")
+    with pytest.raises(FrameError, match="unknown depth file type '.exr'"):
+        read_depth_file(tmp_path / "d.exr")
+
+
+def test_predict_on_a_real_cornell_sample(tiny, real_data, tmp_path, capsys):
+    from train.predict import main
+
+    sample = real_data / "cornell" / "01"
+    ckpt, exported = tiny
+    assert main(["--export", str(exported.path), "--depth", str(sample / "pcd0100d.tiff"), "--rgb",
+                 str(sample / "pcd0100r.png"), "--out", str(tmp_path), "--max-grasps", "3"]) == 0
+    out = capsys.readouterr().out
+    record = json.loads((tmp_path / "pcd0100d.grasps.json").read_text())
+    assert record["frame_shape"] == [480, 640] and record["input"]["crop_size"] == 200
+    assert record["inputs"]["depth"].endswith("pcd0100d.tiff") and "(torch)" in record["source"]
+    assert cv2.imread(str(tmp_path / "pcd0100d.grasps.png")).shape == (480, 640, 3)
+    assert f"wrote {tmp_path / 'pcd0100d.grasps.json'}" in out
+    assert len(record["grasps"]) <= 3 and all(0 <= g["x"] < 640 and 0 <= g["y"] < 480 for g in record["grasps"])
+
+
+def test_predict_without_arguments_runs_the_default_checkpoint_on_a_synthetic_scene(tiny, tmp_path, monkeypatch,
+                                                                                  capsys):
+    from train.predict import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main([]) == 2  # no checkpoints/cornell.ckpt here yet
+    assert "python -m train.pretrain" in capsys.readouterr().err
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "cornell.ckpt").symlink_to(tiny[0], target_is_directory=True)
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "no --depth/--rgb: generated synthetic scene 0" in out and "(JAX)" in out
+    record = json.loads((tmp_path / "checkpoints" / "cornell.predict" / "synthetic-0.grasps.json").read_text())
+    assert "synthetic" in record["inputs"]
+    assert (tmp_path / "checkpoints" / "cornell.predict" / "synthetic-0.grasps.png").is_file()
+    assert record["grasps"] == grasps_to_json(GraspDetector.from_checkpoint(tiny[0]).detect(
+        depth=generate_sample(0, 0).depth, max_grasps=5))

@@ -1,0 +1,227 @@
+"""On-device decoding against the host reference (jaxgrasp.decode): smoothing, window maxima, tie and order
+rules, and whole grasps on random fields, rendered target maps and randomly initialised networks."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from jaxgrasp.decode import decode_maps
+from jaxgrasp.decode import peak_positions as host_peaks
+from jaxgrasp.device_decode import (_smooth_at, _window_max, decode_batch, decode_device, gaussian_kernel,
+                                    peak_positions, smooth)
+from jaxgrasp.grasp import NUM_ANGLE_CLASSES, Grasp, render_grasp_maps
+from jaxgrasp.training.evaluate import score_batch
+
+REGRESSION_KEYS = ("quality", "cos", "sin", "width")
+
+
+def smooth_fields(rng, shape, scale=4.0):
+    """Random smooth fields with several local maxima (ties practically never happen)."""
+    z = rng.normal(size=shape)
+    return np.stack([ndimage.gaussian_filter(zi, scale) for zi in z]).astype(np.float32) * 2 * scale
+
+
+def random_maps(seed, shape=(6, 96, 112)):
+    rng = np.random.default_rng(seed)
+    maps = {k: smooth_fields(rng, shape) for k in REGRESSION_KEYS}
+    maps["quality"] = maps["quality"] * 0.3 + 0.35
+    maps["width"] = np.abs(maps["width"]) * 0.2
+    return maps
+
+
+def rendered_maps(seed, n_images=6, shape=(96, 112)):
+    """GG-CNN target maps of a few random rectangles: quality plateaus of exactly 1, the hard case for ties."""
+    rng = np.random.default_rng(seed)
+    h, w = shape
+    out = []
+    for _ in range(n_images):
+        grasps = [Grasp(rng.uniform(15, w - 15), rng.uniform(15, h - 15), rng.uniform(-1.6, 1.6),
+                        rng.uniform(20, 60), rng.uniform(10, 30)) for _ in range(rng.integers(1, 5))]
+        out.append(render_grasp_maps(np.stack([g.to_rectangle() for g in grasps]), shape))
+    return {k: np.stack([m[k] for m in out]) for k in REGRESSION_KEYS + ("angle_class",)}
+
+
+def assert_same_grasps(maps, max_grasps, min_distance, precision="float64", **kw):
+    """Device grasps equal the host's per image: same positions in the same order, values to the precision's
+    rounding. Returns how many grasps were compared."""
+    device = decode_batch(maps, max_grasps=max_grasps, min_distance=min_distance, precision=precision, **kw)
+    rel = 1e-12 if precision == "float64" else 1e-5
+    total = 0
+    for i, got in enumerate(device):
+        want = decode_maps({k: np.asarray(v[i]) for k, v in maps.items()}, max_grasps=max_grasps,
+                           min_distance=min_distance, **kw)
+        assert [(g.x, g.y) for g in got] == [(g.x, g.y) for g in want], f"image {i}"
+        for g, r in zip(got, want):
+            assert g.quality == pytest.approx(r.quality, rel=rel, abs=rel)
+            assert g.width == pytest.approx(r.width, rel=rel, abs=rel)
+            assert g.length == pytest.approx(r.length, rel=rel, abs=rel)
+            assert abs((g.angle - r.angle + math.pi / 2) % math.pi - math.pi / 2) < rel
+        total += len(want)
+    return total
+
+
+def test_smoothing_matches_scipy_nearest_truncate4():
+    rng = np.random.default_rng(0)
+    for shape in ((2, 40, 52), (1, 5, 7)):  # the second is smaller than the sigma-2 kernel (17 taps)
+        x = rng.normal(size=shape).astype(np.float32)
+        for sigma in (2.0, 1.0):
+            want = np.stack([ndimage.gaussian_filter(xi.astype(np.float64), sigma, mode="nearest", truncate=4.0)
+                             for xi in x])
+            rows = jnp.asarray(rng.integers(0, shape[1], (shape[0], 4)))
+            cols = jnp.asarray(rng.integers(0, shape[2], (shape[0], 4)))
+            got, at = jax.jit(lambda x, r, c, s=sigma: (smooth(x, s), _smooth_at(x, r, c, s)))(x, rows, cols)
+            np.testing.assert_allclose(np.asarray(got), want, atol=2e-6)
+            np.testing.assert_allclose(np.asarray(at), want[np.arange(shape[0])[:, None], rows, cols], atol=2e-6)
+    assert len(gaussian_kernel(2.0)) == 17 and len(gaussian_kernel(1.0)) == 9
+    assert gaussian_kernel(2.0).sum() == pytest.approx(1.0, abs=1e-15)
+
+
+def test_window_max_is_clipped_maximum_filter():
+    x = np.random.default_rng(0).normal(size=(2, 30, 33)).astype(np.float32)
+    ds = (0, 1, 3, 20, 40)  # 40: the window is wider than the image
+    got = jax.jit(lambda x: [_window_max(_window_max(x, d, 1), d, 2) for d in ds])(x)
+    for d, g in zip(ds, got):
+        want = np.stack([ndimage.maximum_filter(xi, size=2 * d + 1, mode="nearest") for xi in x])
+        np.testing.assert_array_equal(np.asarray(g), want, err_msg=f"d={d}")
+
+
+def peaks_of(q, k, **kw):
+    """The first k of 5 slots: the greedy order makes them what k slots would give (and one compile serves)."""
+    rows, cols, valid = peak_positions(jnp.asarray(q, jnp.float32)[None], 5, **kw)
+    return [(int(r), int(c)) for r, c, v in zip(rows[0], cols[0], valid[0]) if v][:k]
+
+
+def test_peak_rules_match_the_reference_cases():
+    q = np.zeros((100, 100))
+    q[30, 30], q[30, 40], q[70, 70], q[50, 80] = 0.9, 0.8, 0.5, 0.3
+    cases = [dict(k=5), dict(k=5, min_distance=5), dict(k=2, min_distance=5), dict(k=5, threshold=0.5),
+             dict(k=5, threshold=0.49), dict(k=5, threshold=0.95)]
+    for case in cases:
+        k = case.pop("k")
+        assert peaks_of(q, k, **case) == [tuple(p) for p in host_peaks(q, k, **case)], case
+    assert peaks_of(q, 5) == [(30, 30), (70, 70)]  # (30, 40) too close to (30, 30), (50, 80) to the border
+    assert peaks_of(q, 5, threshold=0.5) == [(30, 30)]  # strict threshold
+    edge = np.zeros((60, 60))
+    edge[5, 30] = 1.0
+    assert peaks_of(edge, 1) == []
+    assert peaks_of(edge, 1, exclude_border=False) == [(5, 30)]
+    assert peaks_of(edge, 1, min_distance=4) == [(5, 30)]
+    assert peaks_of(np.zeros((100, 100)), 3, min_distance=5) == []
+    rows, cols, valid = peak_positions(jnp.asarray(q, jnp.float32)[None], 2, min_distance=5)
+    assert valid.shape == (1, 2) and [(int(r), int(c)) for r, c in zip(rows[0], cols[0])] == [(30, 30), (30, 40)]
+
+
+def test_ties_break_by_row_then_column_and_plateaus_give_one_peak():
+    q = np.zeros((80, 80))
+    q[50, 25] = q[25, 50] = q[25, 25] = 0.7
+    assert peaks_of(q, 3, min_distance=10) == [(25, 25), (25, 50), (50, 25)]
+    plateau = np.zeros((80, 80))
+    plateau[35:45, 30:40] = 0.6
+    assert peaks_of(plateau, 5, min_distance=10) == [(35, 30)] == [tuple(p) for p in host_peaks(plateau, 5, 10)]
+    # d = 0: every pixel of the plateau is a peak, in row-major order
+    assert peaks_of(plateau, 3, min_distance=0) == [(35, 30), (35, 31), (35, 32)]
+    # Two plateau pixels more than d apart both stay, as in the reference's greedy scan.
+    assert peaks_of(plateau, 5, min_distance=4) == [tuple(p) for p in host_peaks(plateau, 5, min_distance=4)]
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_random_fields_decode_like_the_host(precision):
+    for seed in (0, 1):
+        maps = random_maps(seed)
+        for d in (5, 20):
+            assert assert_same_grasps(maps, 5, d, precision) >= 6  # about one peak per image or more
+        assert assert_same_grasps(maps, 3, 5, precision, threshold=0.5, exclude_border=False) > 0
+
+
+def test_rendered_target_maps_decode_like_the_host():
+    for seed in (3, 11):
+        maps = rendered_maps(seed)
+        for d in (5, 20):
+            assert assert_same_grasps(maps, 5, d) >= maps["quality"].shape[0] - 1  # one may lie near the border
+    # trailing channel axis, as the network emits
+    with_channel = {k: v[..., None] for k, v in maps.items() if k != "angle_class"}
+    assert decode_batch(with_channel, 5, 5) == decode_batch({k: maps[k] for k in REGRESSION_KEYS}, 5, 5)
+
+
+@pytest.mark.parametrize("head", ["regression", "classification"])
+def test_random_network_maps_decode_like_the_host(head):
+    """Maps of a randomly initialised network (its torch mirror: no XLA compile), blocky from the 8x upsample."""
+    torch = pytest.importorskip("torch")
+    from jaxgrasp.torch.networks import build_torch, run_torch
+
+    torch.manual_seed(0)
+    net = build_torch("squeezenet", head=head)
+    rng = np.random.default_rng(5)
+    x = ndimage.gaussian_filter(rng.normal(size=(6, 96, 112, 1)), (0, 4, 4, 0)).astype(np.float32) * 4
+    maps = run_torch(net, x)
+    q = maps["quality"]
+    maps["quality"] = (q - q.mean()) / q.std() * 0.3 + 0.3  # bring its peaks above the 0.2 threshold
+    if head == "classification":
+        assert maps["angle_logits"].shape == (6, 96, 112, NUM_ANGLE_CLASSES)
+    assert assert_same_grasps(maps, 5, 5) > 6
+    assert assert_same_grasps(maps, 5, 20) > 3
+    assert assert_same_grasps(maps, 5, 5, "float32") > 6
+
+
+def test_fixed_shapes_and_valid_mask():
+    maps = rendered_maps(4, n_images=3)
+    out = decode_device({k: maps[k] for k in REGRESSION_KEYS}, max_grasps=7, min_distance=10)
+    assert set(out) == {"x", "y", "angle", "width", "quality", "valid"}
+    for v in out.values():
+        assert v.shape == (3, 7)
+    assert out["x"].dtype == jnp.int32 and out["valid"].dtype == jnp.bool_
+    n_valid = np.asarray(out["valid"]).sum(axis=1)
+    assert list(n_valid) == [len(g) for g in decode_batch(maps, 7, 10)]
+    assert (n_valid < 7).all()  # a few rectangles have fewer peaks than slots: the rest is masked
+    assert np.all(np.diff(np.asarray(out["valid"]).astype(int), axis=1) <= 0)  # valid slots come first
+
+
+def test_near_ties_need_float64():
+    """A rotated rectangle's smoothed top: (63, 75) beats (62, 76) by 4.5e-9, below float32 resolution at 1.
+    float64 (the default) follows the reference; float32 sees a tie and takes the row-major first pixel."""
+    maps = {k: v[3:4] for k, v in rendered_maps(3).items() if k in REGRESSION_KEYS}
+    (want,) = [decode_maps({k: v[0] for k, v in maps.items()}, max_grasps=2, min_distance=5)]
+    (exact,) = decode_batch(maps, 2, 5)
+    (fast,) = decode_batch(maps, 2, 5, precision="float32")
+    assert [(g.y, g.x) for g in want] == [(g.y, g.x) for g in exact] == [(63, 75), (76, 70)]
+    assert [(g.y, g.x) for g in fast] == [(62, 76), (76, 70)]
+    assert decode_device(maps, 2, 5)["quality"].dtype == jnp.float64
+    assert decode_device(maps, 2, 5, precision="float32")["quality"].dtype == jnp.float32
+    assert jnp.zeros(1).dtype == jnp.float32  # the x64 context does not leak
+    with pytest.raises(ValueError, match="precision"):
+        decode_device(maps, precision="half")
+
+
+def test_evaluation_path_gets_the_same_grasps_as_score_batch():
+    maps = rendered_maps(6)
+    rects = np.zeros((6, 3, 4, 2), np.float32)
+    rects[:, 0] = Grasp(50, 50, 0.3, 40, 20).to_rectangle()
+    batch = {"num_rectangles": np.array([1, 1, 0, 1, 2, 1]), "rectangles": rects,
+             "image": np.zeros((6, 96, 112, 1)), "valid": np.array([True, True, True, False, True, True])}
+    net_maps = {k: maps[k] for k in REGRESSION_KEYS}
+    records = score_batch(net_maps, batch, top_k=5, min_distance=5)
+    device = decode_batch(jax.device_put(net_maps), max_grasps=5, min_distance=5)
+    assert [r["index"] for r in records] == [0, 1, 4, 5]  # no truth / padding rows are not scored
+    for r in records:
+        assert [(g.x, g.y) for g in r["grasps"]] == [(g.x, g.y) for g in device[r["index"]]]
+        for g, d in zip(r["grasps"], device[r["index"]]):
+            assert d.angle == pytest.approx(g.angle, abs=1e-12) and d.width == pytest.approx(g.width, rel=1e-12)
+            assert d.quality == pytest.approx(g.quality, rel=1e-12)
+
+
+def test_bad_inputs_name_the_map():
+    q = np.zeros((1, 16, 16), np.float32)
+    with pytest.raises(KeyError, match="'width'"):
+        decode_device({"quality": q, "cos": q, "sin": q})
+    with pytest.raises(KeyError, match="angle_logits"):
+        decode_device({"quality": q, "width": q})
+    with pytest.raises(ValueError, match="'cos'"):
+        decode_device({"quality": q, "cos": q[0], "sin": q, "width": q})
+    with pytest.raises(ValueError, match="angle_logits"):
+        decode_device({"quality": q, "width": q, "angle_logits": np.zeros((1, 16, 16, 18), np.float32)})
+    with pytest.raises(ValueError, match="min_distance"):
+        decode_device({"quality": q, "cos": q, "sin": q, "width": q}, min_distance=-1)

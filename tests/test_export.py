@@ -1,0 +1,165 @@
+"""jaxgrasp.export and train.export: each format round-trips through its parity check, a broken export writes
+nothing, the sidecar records the training input spec, and the documented torch snippet loads the export."""
+
+import json
+import pathlib
+import shutil
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from jaxgrasp import export, models  # noqa: E402
+from jaxgrasp.checkpoint import save_variables  # noqa: E402
+from jaxgrasp.frames import InputSpec, input_spec_from_config  # noqa: E402
+from jaxgrasp.torch.networks import from_config, mirror, mirror_fields  # noqa: E402
+
+torch.set_num_threads(2)
+from tiny_nets import SPEC, tiny_variables  # noqa: E402
+CONFIG = {"use_depth": True, "use_rgb": False, "input_size": 64, "crop_size": 200, "crop": "centre",
+          "network": "squeezenet"}
+
+
+
+
+@pytest.fixture(scope="module")
+def tiny_ckpt(tmp_path_factory) -> pathlib.Path:
+    directory = tmp_path_factory.mktemp("export") / "tiny.ckpt"
+    save_variables(directory, tiny_variables(), SPEC, config=CONFIG)
+    return directory
+
+
+@pytest.fixture(scope="module")
+def torch_export(tiny_ckpt) -> export.ExportResult:
+    """The default export of the tiny checkpoint (torch, safetensors, next to it)."""
+    return export.export_checkpoint(tiny_ckpt)
+
+
+def _jax_maps(x):
+    return {k: np.asarray(v) for k, v in export.jax_forward(SPEC)(tiny_variables(), x).items()}
+
+
+@pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
+@pytest.mark.parametrize("fmt, name", [("torch", None), ("torch", "weights.pt"), ("torchscript", None),
+                                       ("onnx", None)])
+def test_each_format_round_trips_with_parity(tiny_ckpt, torch_export, tmp_path, fmt, name):
+    if fmt == "onnx":
+        pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install 'jaxgrasp[onnx]')")
+    out = tmp_path / name if name else None
+    result = torch_export if (fmt, name) == ("torch", None) else export.export_checkpoint(tiny_ckpt, fmt, out)
+    assert result.max_abs_diff < 1e-4
+    assert result.checked == f"the written {fmt} file"
+    expected = out or tiny_ckpt.parent / ("tiny" + export.SUFFIXES[fmt])  # default: next to the checkpoint
+    assert result.path == expected and expected.is_file()
+    sidecar = json.loads(export.sidecar_path(expected).read_text())
+    assert sidecar["input"] == InputSpec(("depth",), 64, 200, "centre").to_dict()
+    assert sidecar["input_source"] == "checkpoint config"
+    assert sidecar["parity"]["max_abs_diff"] == result.max_abs_diff
+    assert sidecar["weights"] == ("pt" if name else "safetensors" if fmt == "torch" else fmt)
+    # the written file, loaded again, reproduces the JAX model on another input
+    x = export.sample_input(result.input_spec, seed=7)
+    got, ref = export.load_export(expected).predict(x), _jax_maps(x)
+    assert set(got) == set(ref) == {"quality", "cos", "sin", "width"}
+    assert max(float(np.max(np.abs(got[k] - ref[k]))) for k in ref) < 1e-4
+    if fmt == "torchscript":  # torch.jit.load alone runs it, without the sidecar (the file embeds a copy)
+        export.sidecar_path(expected).unlink()
+        with torch.no_grad():
+            quality = torch.jit.load(str(expected)).eval()(torch.from_numpy(x.transpose(0, 3, 1, 2)))[0]
+        assert float(np.max(np.abs(quality.numpy().transpose(0, 2, 3, 1) - ref["quality"]))) < 1e-4
+        assert export.load_export(expected).sidecar["input"]["crop_size"] == 200
+
+
+def test_broken_export_fails_parity_and_writes_nothing(tiny_ckpt, torch_export, tmp_path, monkeypatch):
+    old = tmp_path / "old.safetensors"  # an earlier good export at the path the broken one aims for
+    shutil.copy(torch_export.path, old)
+    shutil.copy(torch_export.sidecar, export.sidecar_path(old))
+    before = old.read_bytes(), export.sidecar_path(old).read_text()
+    honest = export.torch_mirror
+
+    def corrupted(network, variables):
+        net = honest(network, variables)
+        with torch.no_grad():
+            net.pos_output.bias += 0.5  # one corrupted weight
+        return net
+
+    monkeypatch.setattr(export, "torch_mirror", corrupted)
+    for fmt, out in (("torch", tmp_path / "new.safetensors"), ("torch", old)):
+        with pytest.raises(export.ParityError, match=r"parity check failed, nothing written: max \|export - JAX\| "
+                                                     r"= 0\.5 on output 'quality'"):
+            export.export_checkpoint(tiny_ckpt, fmt, out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.safetensors", "old.safetensors.json"]  # no temps
+    assert (old.read_bytes(), export.sidecar_path(old).read_text()) == before  # the earlier export is untouched
+
+
+def test_input_spec_defaults_when_the_checkpoint_stores_no_config():
+    spec, note = input_spec_from_config(None)  # an import_torch checkpoint
+    assert spec == InputSpec(("depth",), 128, 300, "centre") and "TrainConfig defaults" in note
+    spec, note = input_spec_from_config({"use_rgb": True, "input_size": 96, "crop_size": 250})
+    assert spec.channels == ("depth", "rgb") and spec.in_channels == 4
+    assert (spec.input_size, spec.crop_size) == (96, 250)
+    assert note == "checkpoint config (TrainConfig defaults for use_depth, crop)"
+
+
+def test_rgb_checkpoint_with_a_depth_config_is_refused(tmp_path):
+    rgb = {"name": "squeezenet", "options": {"in_channels": 3}}
+    directory = tmp_path / "rgb.ckpt"
+    save_variables(directory, jax.device_get(models.random_variables(models.build_from_spec(rgb), 0)), rgb,
+                   config=CONFIG)
+    with pytest.raises(export.ExportError, match="takes 3 input channel.*depth"):
+        export.export_checkpoint(directory, "torch")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rgb.ckpt"]
+
+
+def test_mirror_from_plain_fields_matches_the_linen_spec():
+    spec = {"name": "cbam-aspp-squeezenet", "options": {"head": "classification", "in_channels": 4,
+                                                        "aspp_placement": "fire9", "aspp_rates": [1, 2]}}
+    fields = json.loads(json.dumps(mirror_fields(spec)))  # through JSON, as the sidecar stores it
+    a, b = from_config(fields), mirror(spec)
+    assert type(a) is type(b)
+    assert {k: tuple(v.shape) for k, v in a.state_dict().items()} == {k: tuple(v.shape) for k, v in
+                                                                      b.state_dict().items()}
+    with pytest.raises(ValueError, match="unknown field"):
+        from_config({"in_channels": 1, "bogus": 2})
+
+
+def test_documented_torch_snippet_loads_the_export(torch_export):
+    """The three printed lines rebuild the net (tests/test_detect.py runs them in a process without JAX)."""
+    result = torch_export
+    assert len(result.snippet.splitlines()) == 3
+    scope: dict = {}
+    exec(result.snippet, scope)
+    x = export.sample_input(result.input_spec, seed=2)
+    with torch.no_grad():
+        quality = scope["net"](torch.from_numpy(x.transpose(0, 3, 1, 2)))[0].numpy().transpose(0, 2, 3, 1)
+    assert float(np.max(np.abs(quality - _jax_maps(x)["quality"]))) < 1e-4
+
+
+def test_cli_exports_and_prints_the_parity(tiny_ckpt, tmp_path, capsys):
+    from train.export import main
+
+    assert main(["--ckpt", str(tiny_ckpt), "--out", str(tmp_path / "cli.safetensors")]) == 0
+    text = capsys.readouterr().out
+    assert "parity: max |export - JAX| = " in text and "input depth, a 200-px square" in text
+    assert "from_config" in text and (tmp_path / "cli.safetensors.json").is_file()
+
+
+def test_cli_without_a_checkpoint_says_how_to_make_one(tmp_path, monkeypatch, capsys):
+    from train.export import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main([]) == 2  # the default checkpoints/cornell.ckpt does not exist here
+    err = capsys.readouterr().err
+    assert "checkpoints/cornell.ckpt: no such checkpoint directory" in err and "python -m train.pretrain" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_onnx_without_onnxruntime_checks_the_exported_module_and_says_so(tiny_ckpt, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import onnxruntime -> ImportError
+    result = export.export_checkpoint(tiny_ckpt, "onnx", tmp_path / "net.onnx")
+    assert result.max_abs_diff < 1e-4 and "onnxruntime is not installed" in result.checked
+    assert json.loads(result.sidecar.read_text())["parity"]["checked"] == result.checked
+    with pytest.raises(export.ExportError, match=r"needs onnxruntime: pip install 'jaxgrasp\[onnx\]'"):
+        export.load_export(result.path)
