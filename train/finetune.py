@@ -36,7 +36,7 @@ FINETUNE_DEFAULTS = dict(
     ckpt_name="multi.ckpt", freeze=("backbone",), reinit=("head",), network=None, head=None, top_k=10,
 )
 NOTES = {"network": "the --init checkpoint's network (cbam-aspp-squeezenet with --init none)",
-         "head": "the --init checkpoint's head (regression with --init none)"}
+         "head": "the --init checkpoint's head (classification with --init none)"}
 
 
 def parse_config(argv=None) -> TrainConfig:

@@ -49,10 +49,12 @@ class TrainConfig:
     num_workers: int = _f(0, "grain worker processes (0: load in the main process)")
     # model and optimisation
     network: str = _f("cbam-aspp-squeezenet", "squeezenet, cbam-squeezenet or cbam-aspp-squeezenet")
-    head: str = _f("regression", "regression (cos/sin 2θ maps) or classification (19 angle classes)")
+    head: str = _f("classification", "classification (the paper's 18 ten-degree angle classes + background) or "
+                                     "regression (GG-CNN's cos/sin 2θ maps)")
     loss: str = _f("mse", "mse (the authors') or smooth_l1 (GR-ConvNet's)")
-    grasp_weight: float = _f(1.0, "weight of grasp pixels (target quality > 0) against background ones in the "
-                                  "cos/sin/width loss terms; 1 is the authors' loss (see jaxgrasp.models.losses)")
+    grasp_weight: float = _f(40.0, "weight of grasp pixels (target quality > 0) against background ones in the "
+                                   "angle and width loss terms; 1 is the authors' unweighted loss (see "
+                                   "jaxgrasp.models.losses)")
     batch_size: int = _f(4, "global batch size (split over the devices)")
     epochs: int = _f(10, "epochs to train")
     batches_per_epoch: int = _f(130, "training batches per epoch")

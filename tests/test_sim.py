@@ -1,0 +1,244 @@
+"""jaxgrasp.sim: the simulated camera agrees with jaxgrasp.robot's pinhole model (depth of a plane, pixel
+deprojection), the oracle grasps an object and a grasp beside it fails, runs are deterministic for a seed,
+and the benchmark / data-set commands write what they promise. Tests that need pybullet skip without it."""
+
+import dataclasses
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from jaxgrasp.robot.camera import REALSENSE_D435_640X480
+from jaxgrasp.sim import camera as simcam
+from jaxgrasp.sim.objects import HOUSEHOLD, NUM_RANDOM_URDFS, object_split, random_urdf
+from jaxgrasp.sim.policies import SceneView, mask_grasp
+
+
+@pytest.fixture(scope="module")
+def pb():
+    return pytest.importorskip("pybullet")
+
+
+@pytest.fixture()
+def world(pb):
+    from jaxgrasp.sim.world import SimWorld
+
+    w = SimWorld()
+    yield w
+    w.close()
+
+
+def _flat_box(pb, world, centre, half):
+    """A static box (no physics effect on anything else in these tests) with its centre at `centre`."""
+    c = world.client
+    shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c)
+    visual = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c)
+    return pb.createMultiBody(0, shape, visual, basePosition=centre, physicsClientId=c)
+
+
+# ------------------------------------------------------------------------------------------ camera maths
+
+
+def test_projection_and_view_put_points_where_the_pinhole_model_does():
+    cam = simcam.SimCamera()
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-0.2, 0.2, 50), rng.uniform(-0.15, 0.15, 50), rng.uniform(0.0, 0.2, 50)])
+    clip = (cam.projection @ cam.view @ np.column_stack([pts, np.ones(50)]).T).T
+    ndc = clip[:, :3] / clip[:, 3:]
+    h, w = cam.shape
+    ox, oy = simcam.TINY_RENDERER_SAMPLE_OFFSET
+    pixels = np.column_stack([(ndc[:, 0] + 1) * w / 2 - ox, (1 - ndc[:, 1]) * h / 2 - oy])
+    expected = np.array([cam.pixel_of(q) for q in pts])
+    assert np.abs(pixels - expected).max() < 1e-9
+    # depth buffer -> z-depth: the camera looks down from 0.65 m, so z-depth = 0.65 - height
+    buffer = (ndc[:, 2] + 1) / 2
+    assert np.abs(simcam.linearise_depth(buffer, cam.near, cam.far) - (cam.height - pts[:, 2])).max() < 1e-6
+    assert simcam.linearise_depth(1.0, cam.near, cam.far) == pytest.approx(cam.far)
+    # the camera looks straight down: its optical axis is the base's -z, the image centre the base origin
+    assert np.allclose(cam.T_base_cam[:3, 2], [0, 0, -1]) and np.allclose(cam.pixel_of([0, 0, 0]), [320, 240])
+    assert cam.intrinsics == REALSENSE_D435_640X480
+
+
+def test_gl_list_is_column_major_and_bad_clip_planes_are_refused():
+    M = np.arange(16.0).reshape(4, 4)
+    assert simcam.gl_list(M)[:4] == [0.0, 4.0, 8.0, 12.0]
+    with pytest.raises(ValueError, match="near < far"):
+        simcam.projection_matrix(REALSENSE_D435_640X480, 640, 480, 1.0, 0.5)
+    with pytest.raises(ValueError, match="between near"):
+        simcam.SimCamera(height=3.0)
+
+
+def test_mask_grasp_closes_across_the_smallest_extent():
+    mask = np.zeros((200, 200), np.uint8)
+    box = cv2.boxPoints(((100.0, 90.0), (80.0, 30.0), 30.0))  # 80 x 30 px, long side turned by 30 degrees
+    cv2.fillPoly(mask, [np.round(box).astype(np.int32)], 1)
+    g = mask_grasp(mask.astype(bool))
+    assert abs(g.x - 100) < 1.5 and abs(g.y - 90) < 1.5
+    assert abs(g.width - 30) < 3
+    # closing is perpendicular to the long side (cv2 angle 30 deg clockwise on screen = -30 deg in Grasp terms)
+    long_side = np.radians(-30.0)
+    diff = abs((g.angle - long_side) % math.pi - math.pi / 2)
+    assert diff < np.radians(4)
+    assert mask_grasp(np.zeros((10, 10), bool)) is None
+
+
+def test_object_split_is_fixed_and_disjoint():
+    split = object_split()
+    assert len(split["train"]) == 900 and len(split["test"]) == 100
+    assert sorted(split["train"] + split["test"]) == list(range(NUM_RANDOM_URDFS))
+    assert split["test"][:8] == [13, 16, 19, 50, 61, 87, 115, 125] and sum(split["test"]) == 52439
+    assert random_urdf(13).id == 13 and {m.id for m in HOUSEHOLD}.isdisjoint(range(NUM_RANDOM_URDFS))
+    with pytest.raises(ValueError, match="0..999"):
+        random_urdf(1000)
+
+
+def test_wilson_interval():
+    from jaxgrasp.sim.stats import wilson_interval
+
+    lo, hi = wilson_interval(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
+    assert wilson_interval(0, 10) == (0.0, pytest.approx(0.2775, abs=1e-4))
+    assert wilson_interval(10, 10) == (pytest.approx(0.7225, abs=1e-4), 1.0)
+
+
+# ------------------------------------------------------------------------------------- rendered camera
+
+
+def test_rendered_depth_of_planes_reads_their_distance(pb, world):
+    depth = world.render().depth
+    assert depth.shape == (480, 640) and depth.dtype == np.float32
+    assert np.abs(depth - 0.65).max() < 1e-3  # the table, 0.65 m below the camera, everywhere
+    body = _flat_box(pb, world, (0.0, 0.0, 0.14), (0.1, 0.1, 0.01))  # top face at 0.15 m: 0.50 m away
+    obs = world.render()
+    inside = obs.seg == body
+    assert inside.sum() > 5000
+    assert np.abs(obs.depth[inside] - 0.50).max() < 1e-3
+
+
+@pytest.mark.parametrize("centre", [(0.0, 0.0, 0.1), (0.05, -0.03, 0.002), (-0.12, 0.08, 0.05), (0.2, 0.15, 0.0)])
+def test_a_pixel_deprojects_to_the_point_it_shows(pb, world, centre):
+    half = (0.01, 0.015, 0.001)
+    top = np.array([centre[0], centre[1], centre[2] + 2 * half[2]])
+    body = _flat_box(pb, world, (centre[0], centre[1], centre[2] + half[2]), half)
+    obs = world.render()
+    ys, xs = np.nonzero(obs.seg == body)
+    u, v = xs.mean(), ys.mean()
+    assert np.hypot(*(world.camera.pixel_of(top) - (u, v))) < 0.75
+    back = world.camera.point_of(u, v, float(np.median(obs.depth[obs.seg == body])))
+    assert np.linalg.norm(back - top) < 1e-3
+
+
+@pytest.mark.parametrize("frac", [0.2, 0.45, 0.55, 0.8])
+def test_renderer_samples_pixels_at_their_centres(pb, world, frac):
+    """An edge at column 320 + frac and row 240 + frac: the box beyond it covers column 321 and row 241 on,
+    whatever frac (a half-pixel error in the projection would flip at 0.5)."""
+    z = 0.6
+    e = frac * z / world.camera.intrinsics.fx
+    body = _flat_box(pb, world, (e + 0.05, -e - 0.05, 0.025), (0.05, 0.05, 0.025))  # top at 0.05 m: 0.6 m away
+    m = world.render().seg == body
+    assert np.nonzero(m.any(axis=0))[0].min() == 321
+    assert np.nonzero(m.any(axis=1))[0].min() == 241
+
+
+# ------------------------------------------------------------------------------------------- grasping
+
+
+@pytest.mark.parametrize("model", [HOUSEHOLD[5], random_urdf(13)], ids=["cube", "random_013"])
+def test_oracle_grasp_lifts_the_object_and_one_beside_it_fails(world, model):
+    from jaxgrasp.sim.benchmark import grasp_target, place_objects, workspace_box
+    from jaxgrasp.sim.policies import OraclePolicy
+
+    rng = np.random.default_rng(1)
+    place_objects(world, (model,), 1, rng, 0.03, workspace_box(world.camera, 300))
+    (body,) = world.objects
+    obs = world.render()
+    state = world.save_state()
+    g = OraclePolicy().propose(SceneView(obs.depth, obs.rgb, obs.seg, (body,)), rng)
+    target, _ = grasp_target(world.camera, g, obs.depth)
+    result = world.execute(target)
+    assert result.success and result.lifted == body and not result.blocked
+    world.restore_state(state)
+    assert world.aabb(body)[0][2] < 0.01  # back on the table
+    beside = dataclasses.replace(target, position=target.position + np.array([0.0, 0.09, 0.0]))
+    result = world.execute(beside)
+    assert not result.success and result.lifted is None
+    assert world.aabb(body)[1][2] < 0.09  # not lifted
+
+
+def _outcomes(record):
+    return [(t["objects"], [(a["grasp"], a["success"], a["target"]) for a in t["attempts"]]) for t in record["trials"]]
+
+
+def test_benchmark_is_deterministic_for_a_seed_and_writes_its_record(pb, tmp_path):
+    from jaxgrasp.sim.benchmark import BenchmarkConfig, run_benchmark
+    from jaxgrasp.sim.policies import RandomPolicy
+
+    config = BenchmarkConfig(trials=3, seed=7, pictures=1)
+    a = run_benchmark(RandomPolicy(), config, tmp_path / "a")
+    b = run_benchmark(RandomPolicy(), config, tmp_path / "b")
+    assert _outcomes(a) == _outcomes(b)
+    c = run_benchmark(RandomPolicy(), BenchmarkConfig(trials=3, seed=8, pictures=0))
+    assert _outcomes(c) != _outcomes(a)
+    stored = json.loads((tmp_path / "a" / "benchmark.json").read_text())
+    assert stored["summary"]["trials"] == 3 and stored["object_split"]["test"] == object_split()["test"]
+    s = stored["summary"]
+    assert s["success_rate"] == sum(t["success"] for t in stored["trials"]) / 3
+    assert 0 <= s["success_ci95"][0] <= s["success_rate"] <= s["success_ci95"][1] <= 1
+    assert (tmp_path / "a" / "trial000_attempt0.png").is_file() and len(stored["pictures"]) == 1
+
+
+def test_clutter_trial_with_the_oracle_clears_most_objects(pb):
+    from jaxgrasp.sim.benchmark import BenchmarkConfig, run_benchmark
+    from jaxgrasp.sim.policies import OraclePolicy
+
+    record = run_benchmark(OraclePolicy(), BenchmarkConfig(mode="clutter", trials=1, seed=3, pictures=0))
+    s = record["summary"]
+    assert s["objects"] >= 3 and s["attempts"] >= s["cleared"]
+    assert s["cleared"] >= s["objects"] - 1  # the oracle's ceiling: at most one object left on this scene
+    attempts = record["trials"][0]["attempts"]
+    assert all(a["success"] == (a["lifted"] is not None) for a in attempts)
+
+
+def test_simulate_command_falls_back_to_the_oracle(pb, tmp_path, monkeypatch, capsys):
+    from train import simulate
+
+    monkeypatch.chdir(tmp_path)  # no checkpoints/cornell.ckpt here
+    record = simulate.main(["--trials", "2", "--seed", "1", "--pictures", "1"])
+    out = capsys.readouterr().out
+    assert "oracle: no --ckpt given" in out and "95% CI" in out and "attempts/s" in out
+    assert record["policy"] == "oracle"
+    assert (tmp_path / "runs" / "simulate" / "oracle-isolated-test-s1" / "benchmark.json").is_file()
+
+
+def test_sim_dataset_writes_cornell_samples_of_train_objects(pb, tmp_path):
+    from jaxgrasp.data import CornellReader
+    from jaxgrasp.sim.dataset import SimDatasetConfig, make_sim_dataset
+
+    info = make_sim_dataset(tmp_path / "sim", SimDatasetConfig(count=1, seed=2, centres=2, angles=3))
+    assert info["scenes"] == 1 and info["positives"] >= 1 and info["tries"] == info["positives"] + info["negatives"]
+    sample = CornellReader(tmp_path / "sim")[0]
+    assert sample.depth.shape == (480, 640) and sample.rgb.shape == (480, 640, 3)
+    assert len(sample.rectangles) == info["positives"] and len(sample.negatives) == info["negatives"]
+    assert set(sample.object_ids.tolist()) <= set(object_split()["train"])
+    assert json.loads((tmp_path / "sim" / "metadata.json").read_text())["scenes_per_min"] > 0
+
+
+@pytest.mark.slow
+def test_detector_policy_runs_a_trial(pb, tmp_path):
+    """The detector plugs in: a tiny random network's best grasp is executed (its success is not asserted)."""
+    from tiny_nets import SPEC, tiny_variables  # tests/ is on sys.path (pytest's rootdir insertion)
+
+    from jaxgrasp.checkpoint import save_variables
+    from jaxgrasp.detect import GraspDetector
+    from jaxgrasp.sim.benchmark import BenchmarkConfig, run_benchmark
+    from jaxgrasp.sim.policies import DetectorPolicy
+
+    ckpt = tmp_path / "tiny.ckpt"
+    save_variables(ckpt, tiny_variables(), SPEC,
+                   config={"use_depth": True, "use_rgb": False, "input_size": 64, "crop_size": 300, "crop": "centre"})
+    policy = DetectorPolicy(GraspDetector.from_checkpoint(ckpt, threshold=-math.inf))
+    record = run_benchmark(policy, BenchmarkConfig(trials=1, pictures=0))
+    (attempt,) = record["trials"][0]["attempts"]
+    assert attempt["grasp"] is not None and record["policy"] == "detector" and "tiny.ckpt" in record["source"]
