@@ -119,3 +119,18 @@ def test_bad_inputs_name_the_map():
         decode_maps({"quality": q, "width": q})
     with pytest.raises(ValueError, match="angle_logits"):
         decode_maps({"quality": q, "width": q, "angle_logits": np.zeros((8, 8, 18))})
+
+
+def test_failure_diagnosis_separates_angle_from_placement():
+    import math
+
+    from jaxgrasp.grasp import Grasp, grasps_to_rectangles
+    from jaxgrasp.training.evaluate import diagnose_grasp
+
+    truth = Grasp(50, 40, 0.3, 30, 12)
+    truths = grasps_to_rectangles([truth])
+    assert diagnose_grasp(truth, truths) == {"angle_ok": True, "place_ok": True}
+    turned = Grasp(50, 40, 0.3 + math.radians(60), 30, 12)  # right place, wrong angle
+    assert diagnose_grasp(turned, truths) == {"angle_ok": False, "place_ok": True}
+    beside = Grasp(50 + 14 * math.sin(0.3), 40 + 14 * math.cos(0.3), 0.3, 30, 12)  # off along the jaw axis
+    assert diagnose_grasp(beside, truths) == {"angle_ok": True, "place_ok": False}

@@ -159,6 +159,7 @@ def test_finetune_defaults_and_network_from_the_init_checkpoint(pretrained):
     assert explicit.reinit == ("head", ".*/bn")
     scratch = finetune.parse_config(["--init", "none"])
     assert scratch.init is None and scratch.network == TrainConfig.network
+    assert (scratch.freeze, scratch.reinit) == ((), ())  # from scratch everything trains
     with pytest.raises(SystemExit):
         finetune.parse_config(["--init", str(pretrained) + "-missing"])
 

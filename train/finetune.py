@@ -16,7 +16,7 @@ With a 0.7 split there is no third part: the 'val' split is the paper's test spl
 as best is chosen on it (by single-grasp top-1 accuracy), so its figures are optimistic for that choice.
 
 --init takes a checkpoint directory from train.pretrain or train.import_torch (the authors' SqueezeNet);
---init none trains from scratch. The network and head are the --init checkpoint's unless --network /
+--init none trains from scratch (nothing frozen or re-initialised). The network and head are the --init checkpoint's unless --network /
 --head are given; with another network, the leaves both nets share are loaded and the rest (e.g. CBAM and
 ASPP when starting from the authors' SqueezeNet) is initialised afresh and reported. --freeze, --reinit:
 presets backbone|head|none|all or regular expressions over parameter paths (jaxgrasp.transfer);
@@ -33,10 +33,13 @@ from jaxgrasp.training.config import TrainConfig, add_flags, from_args
 
 FINETUNE_DEFAULTS = dict(
     init="checkpoints/cornell.ckpt", dataset="synthetic", synthetic_multi=True, synthetic_count=60, split=0.7,
-    ckpt_name="multi.ckpt", freeze=("backbone",), reinit=("head",), network=None, head=None, top_k=10,
+    ckpt_name="multi.ckpt", freeze=None, reinit=None, network=None, head=None, top_k=10,
 )
+TRANSFER = {"freeze": ("backbone",), "reinit": ("head",)}  # with --init; from scratch everything trains
 NOTES = {"network": "the --init checkpoint's network (cbam-aspp-squeezenet with --init none)",
-         "head": "the --init checkpoint's head (classification with --init none)"}
+         "head": "the --init checkpoint's head (classification with --init none)",
+         "freeze": "backbone with --init, none with --init none (training from scratch)",
+         "reinit": "head with --init"}
 
 
 def parse_config(argv=None) -> TrainConfig:
@@ -57,6 +60,9 @@ def parse_config(argv=None) -> TrainConfig:
             args.network = spec["name"] if spec else TrainConfig.network
         if args.head is None:
             args.head = spec.get("options", {}).get("head", TrainConfig.head) if spec else TrainConfig.head
+    for key, preset in TRANSFER.items():
+        if getattr(args, key) is None:
+            setattr(args, key, preset if args.init is not None else ())
     return from_args(args)
 
 

@@ -25,6 +25,11 @@ Object metrics, on images whose rectangles carry object ids (batches' 'object_id
 
 With k smaller than the number of objects, top-1 per object cannot reach 1: k also bounds how many objects
 one image can have grasped.
+
+Why top-1 grasps fail (`diagnose_grasp`), as two rates over the scored images: `val_top1_angle_ok`, the
+best grasp's angle is within the metric's 30 degrees of some true rectangle's; `val_top1_place_ok`, its
+centre, width and jaw would pass the IoU test against some true rectangle if it had that rectangle's angle.
+A run limited by angle has the first low and the second high.
 """
 
 from __future__ import annotations
@@ -36,13 +41,23 @@ import jax
 import numpy as np
 
 from jaxgrasp.decode import decode_maps, grasp_maps
-from jaxgrasp.grasp import grasp_correct
+from jaxgrasp.grasp import Grasp, grasp_correct, rectangle_iou, rectangles_to_grasps, wrap_angle
 
 
 def decode_distance(input_size: int, crop_size: int | None) -> int:
     """GG-CNN's 20-px peak spacing at 300 px, scaled to the network input's pixels."""
     scale = input_size / (crop_size or input_size)
     return max(1, int(round(20 * scale)))
+
+
+def diagnose_grasp(grasp: Grasp, truths: np.ndarray, iou_threshold: float = 0.25,
+                   angle_threshold: float = np.pi / 6) -> dict:
+    """{'angle_ok', 'place_ok'} of one predicted grasp against an image's true rectangles (module docstring)."""
+    true = rectangles_to_grasps(truths)
+    angle_ok = any(abs(wrap_angle(t.angle - grasp.angle)) <= angle_threshold for t in true)
+    place_ok = any(rectangle_iou(Grasp(grasp.x, grasp.y, t.angle, grasp.width, grasp.length).to_rectangle(),
+                                 t.to_rectangle()) > iou_threshold for t in true)
+    return {"angle_ok": bool(angle_ok), "place_ok": bool(place_ok)}
 
 
 def score_batch(maps: dict, batch: dict, *, top_k: int = 5, min_distance: int = 20,
@@ -75,6 +90,8 @@ def score_batch(maps: dict, batch: dict, *, top_k: int = 5, min_distance: int = 
             "top1": bool(correct[:1] and correct[0]),
             "topk": any(correct),
             "num_truths": n_true,
+            **({f"top1_{k}": v for k, v in diagnose_grasp(grasps[0], truths).items()} if grasps
+               else {"top1_angle_ok": False, "top1_place_ok": False}),
         })
         records.append(record)
     return records
@@ -152,6 +169,8 @@ def evaluate(eval_step: Callable, variables: dict, batches: Iterable[dict], put:
     metrics = {f"val_{k}": float(np.mean(v)) for k, v in losses.items()}
     metrics["val_accuracy"] = float(np.mean([r["top1"] for r in records]))
     metrics[f"val_top{top_k}_accuracy"] = float(np.mean([r["topk"] for r in records]))
+    for key in ("top1_angle_ok", "top1_place_ok"):
+        metrics[f"val_{key}"] = float(np.mean([r[key] for r in records]))
     metrics.update(object_metrics(records, top_k))
     metrics["val_images"] = len(records)
     metrics["val_images_per_s"] = images / max(seconds, 1e-9)
