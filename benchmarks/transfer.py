@@ -165,8 +165,8 @@ def main(argv=None) -> dict:
               f"({len(full_split.names['val'])} test scenes), {base.network}, {args.epochs} epochs x "
               f"{args.batches_per_epoch} batches of {base.batch_size} at {base.input_size}px, seeds {args.seeds}; "
               f"transfer = --init {init.name} with the backbone frozen and the head re-initialised, "
-              f"scratch = --init none with everything trained. `python -m benchmarks.transfer "
-              f"{' '.join(argv) if argv else ''}`".rstrip() + "`")
+              f"scratch = --init none with everything trained. Command: `"
+              + " ".join(["python -m benchmarks.transfer", *(argv or [])]) + "`")
     report = {"config": {**vars(args), "network": base.network, "input_size": base.input_size,
                          "batch_size": base.batch_size}, "runs": runs, "table": table,
               "minutes": (time.perf_counter() - start) / 60}
