@@ -44,8 +44,8 @@ def pretrained(tmp_path_factory) -> pathlib.Path:
 
 
 def _config(root, outdir, **overrides) -> TrainConfig:
-    base = dict(dataset="cornell", dataset_path=str(root), network="squeezenet", input_size=64, crop_size=200,
-                batch_size=4, epochs=1, batches_per_epoch=3, val_batches=1, lr=3e-3, lr_schedule="constant",
+    base = dict(dataset="cornell", dataset_path=str(root), network="squeezenet", head="regression", input_size=64,
+                crop_size=200, batch_size=4, epochs=1, batches_per_epoch=3, val_batches=1, lr=3e-3, lr_schedule="constant",
                 split=0.7, top_k=5, outdir=str(outdir), ckpt_name="multi.ckpt", progress=False, seed=1)
     base.update(overrides)
     return TrainConfig(**base)
