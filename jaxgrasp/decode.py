@@ -71,6 +71,12 @@ def peak_positions(q, max_grasps: int = 1, min_distance: int = 20, threshold: fl
     return np.array(kept, dtype=np.int64).reshape(-1, 2)
 
 
+def decode_distance(input_size: int, crop_size: int | None) -> int:
+    """GG-CNN's 20-px peak spacing at 300 px, scaled to the network input's pixels (crop_size -> input_size)."""
+    scale = input_size / (crop_size or input_size)
+    return max(1, int(round(20 * scale)))
+
+
 def decode_grasps(q, angle, width_px, max_grasps: int = 1, min_distance: int = 20, threshold: float = 0.2,
                   exclude_border: bool = True) -> list[Grasp]:
     """Grasps at the local maxima of the smoothed quality map, sorted by quality (best first)."""

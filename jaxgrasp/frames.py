@@ -15,7 +15,14 @@ from typing import Any, Mapping
 import numpy as np
 
 from jaxgrasp.data.depth import depth_holes, inpaint_depth
-from jaxgrasp.data.transforms import crop_centre, input_image, sample_matrix, warp_image, warp_points
+from jaxgrasp.data.transforms import (
+    crop_centre,
+    input_image,
+    sample_matrix,
+    warp_image,
+    warp_points,
+)
+from jaxgrasp.decode import decode_distance as peak_spacing
 from jaxgrasp.grasp import Grasp
 
 CHANNELS = ("depth", "rgb")
@@ -94,8 +101,8 @@ def input_spec_from_config(stored: Mapping[str, Any] | None) -> tuple[InputSpec,
 
 
 def decode_distance(spec: InputSpec) -> int:
-    """GG-CNN's 20-px peak spacing at 300 px in input pixels (as `jaxgrasp.training.evaluate` decodes)."""
-    return max(1, int(round(20 * spec.input_size / spec.crop_size)))
+    """The peak spacing evaluation decodes with (`jaxgrasp.decode.decode_distance`), for this input spec."""
+    return peak_spacing(spec.input_size, spec.crop_size)
 
 
 # ----------------------------------------------------------------------------------------- checks

@@ -40,14 +40,8 @@ from typing import Callable, Iterable
 import jax
 import numpy as np
 
-from jaxgrasp.decode import decode_maps, grasp_maps
+from jaxgrasp.decode import decode_distance, decode_maps, grasp_maps  # noqa: F401 (decode_distance re-exported)
 from jaxgrasp.grasp import Grasp, grasp_correct, rectangle_iou, rectangles_to_grasps, wrap_angle
-
-
-def decode_distance(input_size: int, crop_size: int | None) -> int:
-    """GG-CNN's 20-px peak spacing at 300 px, scaled to the network input's pixels."""
-    scale = input_size / (crop_size or input_size)
-    return max(1, int(round(20 * scale)))
 
 
 def diagnose_grasp(grasp: Grasp, truths: np.ndarray, iou_threshold: float = 0.25,
