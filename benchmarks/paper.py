@@ -44,6 +44,7 @@ NETWORKS = ("squeezenet", "cbam-squeezenet", "cbam-aspp-squeezenet")
 ASPP = "cbam-aspp-squeezenet"
 HEADS = ("classification", "regression")
 RECIPE_HEAD = TrainConfig.head  # the recipe's (train.pretrain's default)
+RECIPE_HEAD_FEATURES = TrainConfig.head_features  # conv10's width in the recipe
 OTHER_HEAD = next(h for h in HEADS if h != RECIPE_HEAD)
 # TrainConfig fields left out of the recipe fingerprint that keeps one report folder to one recipe: where
 # things go, how a run is shown, and what the Budget or the cell sets anyway.
@@ -370,7 +371,7 @@ def parameter_rows(input_size: int) -> list[dict]:
 
     rows = []
     for name, head in [(n, h) for h in (RECIPE_HEAD, OTHER_HEAD) for n in NETWORKS]:
-        model = models.build(name, head=head)
+        model = models.build(name, head=head, head_features=RECIPE_HEAD_FEATURES)
         table = param_table(model, models.abstract_variables(model), (input_size, input_size))
         rows.append({"network": name, "head": head, "unique": table.unique_total, "per_call": table.per_call_total,
                      "mb_float32": table.unique_total * 4 / 1e6,
@@ -391,7 +392,7 @@ def inference_speed(budget: Budget) -> list[dict]:
 
     fns, names = {}, {}
     for cell in (c for c in CELLS if c.data == "single"):
-        model = models.build(cell.network, in_channels=1, head=cell.head)
+        model = models.build(cell.network, in_channels=1, head=cell.head, head_features=RECIPE_HEAD_FEATURES)
         variables = jax.device_put(models.random_variables(model, 0))
         x = jax.device_put(np.zeros((1, budget.input_size, budget.input_size, model.in_channels), np.float32))
         forward = jax.jit(lambda v, inp, m=model: m.apply(v, inp, train=False))
@@ -526,4 +527,7 @@ def main(argv=None) -> dict | None:
 
 
 if __name__ == "__main__":
+    from jaxgrasp.runtime import configure_cpu
+
+    configure_cpu()  # before JAX starts: a host device per core, glibc malloc tuned (JAXGRASP_NO_TUNING=1: off)
     main()

@@ -277,7 +277,8 @@ def table1(rows: list[dict]) -> list[str]:
                     body), "",
             ("torchsummary counts a module once per call, so CBAM's shared MLP (applied to the average- and the "
             "max-pooled features) counts twice (`jaxgrasp.models.params`). One depth input channel; the first "
-             "three rows have the recipe's head, the trained one.")]
+             "three rows have the recipe's head, the trained one; conv10 has the recipe's `--head-features` "
+             "channels (`TrainConfig.head_features`; the authors' SqueezeNet has 4).")]
 
 
 def table2(rows: list[dict], size: int, speed: list[dict]) -> list[str]:

@@ -9,7 +9,9 @@ Measures images per second of
   `make_mesh`, as `training.loop.fit` builds them; Adam, `grasp_loss` = sum of four MSE terms, train mode)
   against the torch mirror's step (same weights, train mode, Adam, the same four MSE terms) in NCHW and
   channels_last, batch 8 and 32, at 300x300 and at the default working size (128), interleaved after
-  warm-up, plus the train step's compile time;
+  warm-up, plus the train step's compile time. Like the training entry points, the script starts XLA with
+  one host device per core (`jaxgrasp.runtime.configure_cpu`): 'jax' splits the batch over them (the
+  data-parallel mesh of `fit`), 'jax-1-device' runs the same step on one of them;
 - the grain pipeline (`jaxgrasp.data.pipeline.make_loader` over the default synthetic data set, training
   augmentation, as `training.data.dataset_and_split` / `pipeline_config` set it up) with 0, 1 and 2 worker
   processes, so that one sees whether data or compute bounds training.
@@ -39,8 +41,8 @@ class Settings:
     network: str = "cbam-aspp-squeezenet"  # TrainConfig's default
     sizes: tuple[int, ...] = (300, 128)
     batches: tuple[int, ...] = (8, 32)
-    repeats: int = 5
-    warmup: int = 2
+    repeats: int = 3
+    warmup: int = 1
     workers: tuple[int, ...] = (0, 1, 2)
     pipeline_sizes: tuple[int, ...] = (128, 300)
     pipeline_batch: int = 8
@@ -76,6 +78,8 @@ def train_timers(network: str, batch: int, size: int) -> tuple[dict, float]:
     """Blocking one-step calls ('jax', 'torch-nchw', 'torch-channels_last') and the JAX step's compile seconds."""
     import copy
 
+    import jax
+    import numpy as np
     import optax
     import torch
     import torch.nn.functional as F
@@ -90,18 +94,24 @@ def train_timers(network: str, batch: int, size: int) -> tuple[dict, float]:
     variables = models.random_variables(model, 0)
     lr = 1e-3
     tx = optax.adam(lr)
-    mesh = make_mesh()
-    box = {"state": put_replicated(create_state(variables, tx, seed=0), mesh)}
-    step = make_train_step(model, tx, mesh)
-    data = synthetic_batch(batch, size)
-    on_device = put_batch(data, mesh)
-    start = time.perf_counter()
-    step = step.lower(box["state"], on_device).compile()
-    compile_s = time.perf_counter() - start
+    from jaxgrasp.training.loop import devices_for_batch
 
-    def run_jax():
-        box["state"], metrics = step(box["state"], on_device)
-        float(metrics["loss"])  # blocks, as the training loop's per-step loss read does
+    data = synthetic_batch(batch, size)
+    n_dev = devices_for_batch(batch, len(jax.devices()))
+    jax_fns, compile_s = {}, None
+    for name, n in [("jax", n_dev)] + ([("jax-1-device", 1)] if n_dev > 1 else []):
+        mesh = make_mesh(n)
+        fresh = jax.tree.map(np.array, variables)  # each state its own buffers: the step donates them
+        box = {"state": put_replicated(create_state(fresh, tx, seed=0), mesh)}
+        on_device = put_batch(data, mesh)
+        start = time.perf_counter()
+        step = make_train_step(model, tx, mesh).lower(box["state"], on_device).compile()
+        compile_s = compile_s or time.perf_counter() - start
+
+        def run_jax(step=step, box=box, on_device=on_device):
+            box["state"], metrics = step(box["state"], on_device)
+            float(metrics["loss"])  # blocks, as the training loop's per-step loss read does
+        jax_fns[name] = run_jax
 
     nets = {"nchw": mirror(model)}
     nets["nchw"].load_state_dict(jax_to_torch(variables, model))
@@ -123,7 +133,7 @@ def train_timers(network: str, batch: int, size: int) -> tuple[dict, float]:
             loss.item()
         return run
 
-    return {"jax": run_jax, **{f"torch-{layout}": torch_step(layout) for layout in TORCH_LAYOUTS}}, compile_s
+    return {**jax_fns, **{f"torch-{layout}": torch_step(layout) for layout in TORCH_LAYOUTS}}, compile_s
 
 
 def train_section(s: Settings) -> list[dict]:
@@ -134,7 +144,12 @@ def train_section(s: Settings) -> list[dict]:
             st = {k: stats_ms(v) for k, v in interleaved(fns, s.repeats, s.warmup).items()}
             ips = {k: batch / (v["median_ms"] / 1e3) for k, v in st.items()}
             best = max((k for k in ips if k.startswith("torch")), key=ips.get)
+            import jax
+
+            from jaxgrasp.training.loop import devices_for_batch
+
             rows.append({"network": s.network, "size": size, "batch": batch, "compile_s": compile_s, "stats": st,
+                         "jax_devices": devices_for_batch(batch, len(jax.devices())),
                          "images_per_s": ips, "best_torch": best,
                          "ratio_jax_over_best_torch": st["jax"]["median_ms"] / st[best]["median_ms"]})
     return rows
@@ -186,8 +201,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--skip-pipeline", action="store_true", help="skip the grain pipeline section")
     args = parser.parse_args(argv)
 
-    if not args.no_tune:
-        runtime.tune_glibc_malloc()  # before JAX and torch allocate; a no-op with JAXGRASP_NO_TUNING=1
+    # As the training entry points do: one XLA host device per core (the 'jax' rows split the batch over
+    # them, 'jax-1-device' is the same step on one) and, unless --no-tune, glibc malloc tuned, all before JAX
+    # and torch start. JAXGRASP_NO_TUNING=1 turns both off.
+    runtime.configure_cpu(tune_malloc=not args.no_tune)
     import torch
 
     torch.set_num_threads(args.threads or runtime.cpu_count())

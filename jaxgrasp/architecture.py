@@ -8,7 +8,7 @@ from __future__ import annotations
 
 HEADS = ("regression", "classification")
 ASPP_PLACEMENTS = ("conv10", "fire9")
-CONV10_FEATURES = 4
+CONV10_FEATURES = 4  # the authors' conv10 width: the default `head_features`
 
 # (name, features, squeeze, residual from the previous fire) in the authors' order.
 FIRES = (
@@ -24,7 +24,8 @@ def output_names(head: str) -> tuple[str, ...]:
     return ("quality", "cos", "sin", "width") if head == "regression" else ("quality", "angle_logits", "width")
 
 
-def default_aspp_channels(placement: str) -> int:
-    """Branch width when none is given: 4 on conv10's 4 channels (592 parameters), 8 on fire9's 256 channels
-    (59,640 parameters; three dilated 3x3 convs from 256 channels cost 9 * 256 per output channel each)."""
-    return CONV10_FEATURES if placement == "conv10" else 8
+def default_aspp_channels(placement: str, head_features: int = CONV10_FEATURES) -> int:
+    """Branch width when none is given: conv10's width on conv10's output (4: 592 parameters), 8 on fire9's
+    256 channels (59,640 parameters; three dilated 3x3 convs from 256 channels cost 9 * 256 per output
+    channel each)."""
+    return int(head_features) if placement == "conv10" else 8

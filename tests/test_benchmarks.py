@@ -65,7 +65,11 @@ def test_train_throughput_quick(tmp_path):
     r = run_quick("train_throughput", tmp_path)
     assert r["benchmark"] == "train_throughput" and ENV_KEYS <= set(r["environment"])
     (row,) = r["train_step"]
-    assert set(row["stats"]) == IMPLS and set(row["images_per_s"]) == IMPLS
+    # The script starts one XLA host device per core: 'jax' splits the batch of 2 over them, the extra row
+    # runs the same step on one device (absent on a 1-core machine).
+    impls = IMPLS | ({"jax-1-device"} if row["jax_devices"] > 1 else set())
+    assert row["jax_devices"] == min(2, len(os.sched_getaffinity(0)))
+    assert set(row["stats"]) == impls and set(row["images_per_s"]) == impls
     assert row["compile_s"] > 0 and all(v > 0 for v in row["images_per_s"].values())
     assert [p["workers"] for p in r["pipeline"]] == [0, 1, 2]
     assert all(p["images_per_s"] > 0 and p["bound"] in ("data", "compute") for p in r["pipeline"])

@@ -115,7 +115,19 @@ def test_describe_is_json_and_rebuilds_the_same_network(name, options):
 def test_describe_records_resolved_defaults():
     spec = models.describe(models.build("cbam-aspp-squeezenet"))
     assert spec["options"] == {"in_channels": 1, "head": "regression", "cbam_reduction": 16, "aspp_rates": [6, 12, 18],
-                               "aspp_placement": "conv10", "aspp_channels": 4}
+                               "aspp_placement": "conv10", "aspp_channels": 4, "head_features": 4}
+
+
+def test_head_features_widens_conv10_and_the_aspp_on_it():
+    model = models.build("cbam-aspp-squeezenet", head="classification", head_features=32)
+    assert models.describe(model)["options"]["aspp_channels"] == 32
+    params = models.abstract_variables(model)["params"]
+    assert params["conv10"]["kernel"].shape == (1, 1, 256, 32)
+    assert params["angle_output"]["kernel"].shape == (1, 1, 32, NUM_ANGLE_CLASSES)
+    out = model.apply(models.random_variables(model, 0), jnp.zeros((2, 64, 64, 1)))
+    assert out["angle_logits"].shape == (2, 64, 64, NUM_ANGLE_CLASSES) and out["quality"].shape == (2, 64, 64, 1)
+    with pytest.raises(ValueError, match="head_features must be a positive integer"):
+        models.build("squeezenet", head_features=0)
 
 
 @pytest.mark.parametrize("call,message", [
@@ -204,11 +216,19 @@ def test_nearest_indices_follow_torchs_float32_rule_not_the_exact_or_half_pixel_
     assert layers.nearest_indices(2, 82)[41] == 0 and 41 * 2 // 82 == 1
 
 
-def test_upsample_nearest_gathers_rows_and_columns():
-    x = jnp.arange(3 * 5, dtype=jnp.float32).reshape(1, 3, 5, 1)
-    y = layers.upsample_nearest(x, (7, 11))
-    rows, cols = layers.nearest_indices(3, 7), layers.nearest_indices(5, 11)
+@pytest.mark.parametrize("shape, size", [((3, 5), (7, 11)), ((4, 5), (16, 15)), ((16, 16), (128, 128))])
+def test_upsample_nearest_gathers_rows_and_columns(shape, size):
+    """Odd ratios take the gather, integer factors (both axes, or one) the repeat: both follow torch's rule."""
+    x = jnp.arange(shape[0] * shape[1], dtype=jnp.float32).reshape(1, *shape, 1)
+    y = layers.upsample_nearest(x, size)
+    rows, cols = layers.nearest_indices(shape[0], size[0]), layers.nearest_indices(shape[1], size[1])
     np.testing.assert_array_equal(np.asarray(y)[0, :, :, 0], np.asarray(x)[0, :, :, 0][np.ix_(rows, cols)])
+    # and the gradient: each source pixel collects the sum over its copies
+    weights = np.arange(size[0] * size[1], dtype=np.float32).reshape(size)
+    g = jax.grad(lambda v: jnp.sum(layers.upsample_nearest(v, size)[0, :, :, 0] * weights))(x)
+    want = np.zeros(shape)
+    np.add.at(want, (rows[:, None], cols[None, :]), weights)
+    np.testing.assert_allclose(np.asarray(g)[0, :, :, 0], want)
 
 
 def test_cbam_matches_its_formula():

@@ -226,9 +226,10 @@ def test_quick_report_end_to_end(tmp_path):
     assert (cache / "synthetic-single-n12-s0" / "metadata.json").exists()  # data made under the test's cache
     assert (cache / "synthetic-multi-n8-s0" / "metadata.json").exists()
     md = (out / "results.md").read_text()
-    # Table 1 from jaxgrasp.models.params: unique and per-call (torchsummary) counts.
-    for row in ("| squeezenet | regression | 209,176 | 209,176 |", "| cbam-squeezenet | regression | 217,852 | 226,332 |",
-                "| cbam-aspp-squeezenet | regression | 218,444 | 226,924 |"):
+    # Table 1 from jaxgrasp.models.params: unique and per-call (torchsummary) counts, conv10 at the recipe's 32
+    # channels (the authors' 4 give 209,176 for squeezenet; 32 add 256*28 + 28 in conv10 and 4*28 in the heads).
+    for row in ("| squeezenet | regression | 216,484 | 216,484 |", "| cbam-squeezenet | regression | 225,160 | 233,640 |",
+                "| cbam-aspp-squeezenet | regression | 260,360 | 268,840 |"):
         assert row in md
     assert "Quick smoke run" in md and "![Figure 12](figures/fig12.png)" in md
     assert (out / "figures" / "fig12.png").read_bytes()[:8] == PNG

@@ -42,3 +42,13 @@ def test_user_flags_and_opt_out_win():
     r = probe("host_devices=3", JAXGRASP_NO_TUNING="1", MALLOC_MMAP_MAX_="0")
     assert r["devices"] == 1 and r["done"] == {"host_devices": None, "malloc": "untouched (JAXGRASP_NO_TUNING=1)"}
     assert r["allocator"] == "glibc, env MALLOC_MMAP_MAX_=0"
+
+
+def test_the_mesh_takes_the_most_devices_that_split_the_batch():
+    from jaxgrasp.training.loop import devices_for_batch
+
+    assert devices_for_batch(4, 2) == 2
+    assert devices_for_batch(4, 3) == 2  # 3 does not split 4
+    assert devices_for_batch(5, 2) == 1
+    assert devices_for_batch(8, 16) == 8
+    assert devices_for_batch(6, 1) == 1

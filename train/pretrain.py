@@ -27,4 +27,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    from jaxgrasp.runtime import configure_cpu
+
+    configure_cpu()  # before JAX starts: a host device per core, glibc malloc tuned (JAXGRASP_NO_TUNING=1: off)
     main()

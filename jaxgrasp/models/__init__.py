@@ -11,10 +11,10 @@ from jaxgrasp.models.layers import ASPP, CBAM, ConvBN, Fire, nearest_indices, up
 from jaxgrasp.models.params import ParamRow, ParamTable, count_params, module_calls, param_table
 from jaxgrasp.models.registry import (NETWORKS, abstract_variables, build, build_from_spec, describe,
                                       init_variables, random_variables)
-from jaxgrasp.models.squeezenet import NUM_ANGLE_CLASSES, GraspSqueezeNet, output_names
+from jaxgrasp.models.squeezenet import CONV10_FEATURES, NUM_ANGLE_CLASSES, GraspSqueezeNet, output_names
 
 __all__ = [
-    "ASPP", "CBAM", "ConvBN", "Fire", "GraspSqueezeNet", "NETWORKS", "NUM_ANGLE_CLASSES", "ParamRow", "ParamTable",
+    "ASPP", "CBAM", "CONV10_FEATURES", "ConvBN", "Fire", "GraspSqueezeNet", "NETWORKS", "NUM_ANGLE_CLASSES", "ParamRow", "ParamTable",
     "abstract_variables", "build", "build_from_spec", "count_params", "describe", "init_variables", "module_calls",
     "nearest_indices", "output_names", "param_table", "random_variables", "upsample_nearest",
 ]

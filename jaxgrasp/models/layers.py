@@ -188,8 +188,18 @@ def nearest_indices(in_size: int, out_size: int) -> np.ndarray:
     return np.minimum(src, in_size - 1).astype(np.int32)
 
 
+def _upsample_axis(x: jax.Array, axis: int, out_size: int) -> jax.Array:
+    """One axis of `upsample_nearest`. Where torch's indices are each source row repeated k times (an integer
+    factor, e.g. 16 -> 128) it is `jnp.repeat`, a broadcast whose gradient is a sum; XLA's CPU backend runs
+    the gather's gradient (a scatter-add) several times slower. Otherwise a static gather."""
+    in_size = x.shape[axis]
+    src = nearest_indices(in_size, out_size)
+    k = out_size // in_size
+    if out_size % in_size == 0 and np.array_equal(src, np.repeat(np.arange(in_size), k)):
+        return jnp.repeat(x, k, axis=axis, total_repeat_length=out_size)
+    return jnp.take(x, src, axis=axis)
+
+
 def upsample_nearest(x: jax.Array, size: tuple[int, int]) -> jax.Array:
-    """Nearest upsample of NHWC ``x`` to ``size`` = (H, W) with torch's index rule, as two static gathers."""
-    rows = nearest_indices(x.shape[1], size[0])
-    cols = nearest_indices(x.shape[2], size[1])
-    return jnp.take(jnp.take(x, rows, axis=1), cols, axis=2)
+    """Nearest upsample of NHWC ``x`` to ``size`` = (H, W) with torch's index rule (`nearest_indices`)."""
+    return _upsample_axis(_upsample_axis(x, 1, size[0]), 2, size[1])

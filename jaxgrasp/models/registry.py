@@ -17,10 +17,11 @@ from jaxgrasp.models.squeezenet import ASPP_PLACEMENTS, HEADS, GraspSqueezeNet, 
 
 # name -> (fixed fields, options the name accepts besides in_channels)
 NETWORKS: dict[str, tuple[dict[str, Any], tuple[str, ...]]] = {
-    "squeezenet": ({"cbam": False, "aspp": False}, ("head",)),
-    "cbam-squeezenet": ({"cbam": True, "aspp": False}, ("head", "cbam_reduction")),
+    "squeezenet": ({"cbam": False, "aspp": False}, ("head", "head_features")),
+    "cbam-squeezenet": ({"cbam": True, "aspp": False}, ("head", "head_features", "cbam_reduction")),
     "cbam-aspp-squeezenet": ({"cbam": True, "aspp": True},
-                             ("head", "cbam_reduction", "aspp_rates", "aspp_placement", "aspp_channels")),
+                             ("head", "head_features", "cbam_reduction", "aspp_rates", "aspp_placement",
+                              "aspp_channels")),
 }
 
 
@@ -41,6 +42,8 @@ def _checked(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
         raise ValueError(f"option head must be one of {HEADS}, got {out['head']!r}")
     if "cbam_reduction" in out:
         _positive_int("cbam_reduction", out["cbam_reduction"])
+    if "head_features" in out:
+        _positive_int("head_features", out["head_features"])
     if "aspp_rates" in out:
         rates = tuple(out["aspp_rates"])
         for r in rates:
@@ -59,6 +62,7 @@ def build(name: str, in_channels: int = 1, **options: Any) -> GraspSqueezeNet:
     """The linen module for network ``name`` ('squeezenet', 'cbam-squeezenet', 'cbam-aspp-squeezenet').
 
     ``in_channels``: 1 depth, 3 RGB, 4 RGB-D. Options: ``head`` ('regression' | 'classification'),
+    ``head_features`` (conv10's width, the authors' 4 by default),
     ``cbam_reduction`` (CBAM nets), ``aspp_rates``, ``aspp_placement`` ('conv10' | 'fire9'), ``aspp_channels``
     (ASPP net). ``build(**describe(model))`` also works: an ``options`` mapping is merged in.
     """
@@ -86,7 +90,7 @@ def describe(model: GraspSqueezeNet) -> dict[str, Any]:
         if key == "aspp_rates":
             value = [int(r) for r in value]
         elif key == "aspp_channels" and value is None:
-            value = default_aspp_channels(model.aspp_placement)
+            value = default_aspp_channels(model.aspp_placement, model.head_features)
         options[key] = value
     return {"name": name, "options": options}
 

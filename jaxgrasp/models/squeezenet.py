@@ -7,8 +7,12 @@ One linen module, ``GraspSqueezeNet``, whose dataclass fields are the whole conf
     stem: conv3x3(in->48)+BN+ReLU [cbam1] maxpool2
     fire2(48->64)  fire3(64)+fire2  fire4(->128)  maxpool2
     fire5(128)+fire4  fire6(->192)  fire7(192)+fire6  fire8(->256)  maxpool2
-    fire9(256) [cbam2]  conv10 1x1 256->4 (no activation) [aspp 4->4]
-    nearest upsample to the input size (torch's index rule)  ->  1x1 heads 4->1
+    fire9(256) [cbam2]  conv10 1x1 256->F (no activation) [aspp F->F]
+    nearest upsample to the input size (torch's index rule)  ->  1x1 heads F->1
+
+F is ``head_features``: the authors' 4 by default. Four channels carry quality, width and the angle; the
+angle-as-class head reads 19 logits from them and, trained from scratch, collapses onto a few classes, so
+the training recipe (``TrainConfig.head_features``) widens conv10 (jaxgrasp.training.config).
 
 The authors' state_dict holds nothing beyond these. Its module metadata also lists parameter-free modules:
 ``stem.2`` (ReLU), ``stem.3`` (max-pool), ``avg``, ``maxpool`` (shared by both pools) and ``upsample``. ``avg``
@@ -39,7 +43,8 @@ class GraspSqueezeNet(nn.Module):
     ``head='regression'`` returns (B,H,W,1) maps quality, cos, sin, width; ``head='classification'`` returns
     quality, width and (B,H,W,19) ``angle_logits`` (class 0 background, 1..18 angle bins) from a 1x1 conv
     ``angle_output`` in place of ``cos_output``/``sin_output``. ``aspp_placement='conv10'`` puts the ASPP on
-    conv10's output (4 -> 4); ``'fire9'`` puts it on fire9's 256 channels projecting to 4, replacing conv10.
+    conv10's output (F -> F, F = ``head_features``); ``'fire9'`` puts it on fire9's 256 channels projecting
+    to F, replacing conv10.
 
     ``frozen_bn`` (module-path patterns, see ``jaxgrasp.models.layers``) makes the matching BatchNorm layers
     run on their running statistics and leave them unchanged even with ``train=True``. It is a training
@@ -55,6 +60,7 @@ class GraspSqueezeNet(nn.Module):
     aspp_rates: Sequence[int] = (6, 12, 18)
     aspp_placement: str = "conv10"
     aspp_channels: int | None = None
+    head_features: int = CONV10_FEATURES
     frozen_bn: tuple[str, ...] = ()
 
     def _check(self, x: jax.Array) -> None:
@@ -86,20 +92,24 @@ class GraspSqueezeNet(nn.Module):
                 h = max_pool_2x2(h)
         if self.cbam:
             h = CBAM(self.cbam_reduction, name="cbam2")(h)
-        channels = self.aspp_channels or default_aspp_channels(self.aspp_placement)
+        features = self.head_features
+        channels = self.aspp_channels or default_aspp_channels(self.aspp_placement, features)
         if self.aspp and self.aspp_placement == "fire9":
-            h = ASPP(CONV10_FEATURES, channels, tuple(self.aspp_rates), frozen_bn=fz, name="aspp")(h, train)
+            h = ASPP(features, channels, tuple(self.aspp_rates), frozen_bn=fz, name="aspp")(h, train)
         else:
-            h = nn.Conv(CONV10_FEATURES, (1, 1), name="conv10")(h)
+            h = nn.Conv(features, (1, 1), name="conv10")(h)
             if self.aspp:
-                h = ASPP(CONV10_FEATURES, channels, tuple(self.aspp_rates), frozen_bn=fz, name="aspp")(h, train)
-        h = upsample_nearest(h, x.shape[1:3])
+                h = ASPP(features, channels, tuple(self.aspp_rates), frozen_bn=fz, name="aspp")(h, train)
+        # The 1x1 heads run before the upsample: a pointwise map commutes with nearest upsampling, so the
+        # maps are the authors' (heads after the upsample) at 1/64 of the head cost.
         quality = nn.Conv(1, (1, 1), name="pos_output")(h)
         if self.head == "classification":
             logits = nn.Conv(NUM_ANGLE_CLASSES, (1, 1), name="angle_output")(h)
             width = nn.Conv(1, (1, 1), name="width_output")(h)
-            return {"quality": quality, "angle_logits": logits, "width": width}
-        cos = nn.Conv(1, (1, 1), name="cos_output")(h)
-        sin = nn.Conv(1, (1, 1), name="sin_output")(h)
-        width = nn.Conv(1, (1, 1), name="width_output")(h)
-        return {"quality": quality, "cos": cos, "sin": sin, "width": width}
+            maps = {"quality": quality, "angle_logits": logits, "width": width}
+        else:
+            cos = nn.Conv(1, (1, 1), name="cos_output")(h)
+            sin = nn.Conv(1, (1, 1), name="sin_output")(h)
+            width = nn.Conv(1, (1, 1), name="width_output")(h)
+            maps = {"quality": quality, "cos": cos, "sin": sin, "width": width}
+        return {k: upsample_nearest(v, x.shape[1:3]) for k, v in maps.items()}

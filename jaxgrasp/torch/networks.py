@@ -33,7 +33,7 @@ from jaxgrasp.grasp import NUM_ANGLE_CLASSES
 # Nothing here imports JAX at module level: ``from_config`` builds a mirror from plain constructor fields (an
 # export's JSON sidecar) on a machine without JAX; ``mirror`` and ``build_torch`` import the registry lazily.
 MIRROR_FIELDS = ("in_channels", "head", "cbam", "cbam_reduction", "aspp", "aspp_rates", "aspp_placement",
-                 "aspp_channels")
+                 "aspp_channels", "head_features")
 
 
 def conv_bn_relu(cin: int, cout: int, kernel: int, *, bias: bool = True, dilation: int = 1) -> nn.Sequential:
@@ -121,7 +121,7 @@ class GraspSqueezeNetTorch(nn.Module):
 
     def __init__(self, in_channels: int = 1, head: str = "regression", cbam: bool = False, cbam_reduction: int = 16,
                  aspp: bool = False, aspp_rates: Sequence[int] = (6, 12, 18), aspp_placement: str = "conv10",
-                 aspp_channels: int | None = None):
+                 aspp_channels: int | None = None, head_features: int = CONV10_FEATURES):
         super().__init__()
         if head not in HEADS:
             raise ValueError(f"head must be one of {HEADS}, got {head!r}")
@@ -139,25 +139,26 @@ class GraspSqueezeNetTorch(nn.Module):
             setattr(self, name, Fire(cin, features, squeeze))
             cin = features
         self.cbam2 = CBAM(cin, cbam_reduction) if cbam else nn.Identity()
-        channels = aspp_channels or default_aspp_channels(aspp_placement)
+        f = int(head_features)
+        channels = aspp_channels or default_aspp_channels(aspp_placement, f)
         if aspp and aspp_placement == "fire9":
             self.conv10 = nn.Identity()
-            self.aspp = ASPP(cin, CONV10_FEATURES, channels, aspp_rates)
+            self.aspp = ASPP(cin, f, channels, aspp_rates)
         else:
-            self.conv10 = nn.Conv2d(cin, CONV10_FEATURES, 1)
-            self.aspp = ASPP(CONV10_FEATURES, CONV10_FEATURES, channels, aspp_rates) if aspp else nn.Identity()
+            self.conv10 = nn.Conv2d(cin, f, 1)
+            self.aspp = ASPP(f, f, channels, aspp_rates) if aspp else nn.Identity()
         self.maxpool = nn.MaxPool2d(2, 2)
         self.upsample = Upsample()
-        self.pos_output = nn.Conv2d(CONV10_FEATURES, 1, 1)
+        self.pos_output = nn.Conv2d(f, 1, 1)
         if head == "classification":
-            self.angle_output = nn.Conv2d(CONV10_FEATURES, NUM_ANGLE_CLASSES, 1)
+            self.angle_output = nn.Conv2d(f, NUM_ANGLE_CLASSES, 1)
         else:
-            self.cos_output = nn.Conv2d(CONV10_FEATURES, 1, 1)
-            self.sin_output = nn.Conv2d(CONV10_FEATURES, 1, 1)
-        self.width_output = nn.Conv2d(CONV10_FEATURES, 1, 1)
+            self.cos_output = nn.Conv2d(f, 1, 1)
+            self.sin_output = nn.Conv2d(f, 1, 1)
+        self.width_output = nn.Conv2d(f, 1, 1)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
-        """The 4-channel map before the upsample (the authors' ``c10``)."""
+        """The head_features-channel map before the upsample (the authors' 4-channel ``c10``)."""
         h = self.stem[2](self.stem[1](self.stem[0](x)))
         h = self.stem[3](self.cbam1(h))
         f2 = self.fire2(h)
@@ -193,7 +194,8 @@ def mirror_fields(network: Any) -> dict[str, Any]:
     return dict(in_channels=int(model.in_channels), head=model.head, cbam=bool(model.cbam),
                 cbam_reduction=int(model.cbam_reduction), aspp=bool(model.aspp),
                 aspp_rates=[int(r) for r in model.aspp_rates], aspp_placement=model.aspp_placement,
-                aspp_channels=None if model.aspp_channels is None else int(model.aspp_channels))
+                aspp_channels=None if model.aspp_channels is None else int(model.aspp_channels),
+                head_features=int(model.head_features))
 
 
 def from_config(config: Mapping[str, Any]) -> GraspSqueezeNetTorch:

@@ -51,6 +51,8 @@ class TrainConfig:
     network: str = _f("cbam-aspp-squeezenet", "squeezenet, cbam-squeezenet or cbam-aspp-squeezenet")
     head: str = _f("classification", "classification (the paper's 18 ten-degree angle classes + background) or "
                                      "regression (GG-CNN's cos/sin 2θ maps)")
+    head_features: int = _f(32, "channels of conv10, the map the output heads read (the authors' SqueezeNet: 4, "
+                                "too few for the 19 angle logits); with --init, the checkpoint's")
     loss: str = _f("mse", "mse (the authors') or smooth_l1 (GR-ConvNet's)")
     grasp_weight: float = _f(40.0, "weight of grasp pixels (target quality > 0) against background ones in the "
                                    "angle and width loss terms; 1 is the authors' unweighted loss (see "
@@ -116,6 +118,8 @@ class TrainConfig:
 
         if self.loss not in LOSS_KINDS:
             raise ValueError(f"--loss must be one of {LOSS_KINDS}, got {self.loss!r}")
+        if self.head_features < 1:
+            raise ValueError(f"--head-features must be >= 1, got {self.head_features}")
         if not self.grasp_weight > 0:
             raise ValueError(f"--grasp-weight must be > 0, got {self.grasp_weight}")
         if self.crop not in ("centre", "label-centre"):

@@ -87,13 +87,15 @@ def make_optimizer(config: TrainConfig, total_steps: int, labels: dict | None = 
 
 
 def build_model(config: TrainConfig, init_network: dict | None = None) -> models.GraspSqueezeNet:
-    """The run's network: `config.network` with `config`'s input channels and head. When `init_network` (the
-    `--init` checkpoint's spec) names the same network, its other options (CBAM reduction, ASPP rates,
-    placement and width) are kept, so the pretrained leaves fit."""
+    """The run's network: `config.network` with `config`'s input channels, head and head width. When
+    `init_network` (the `--init` checkpoint's spec) names the same network, its other options (head width,
+    CBAM reduction, ASPP rates, placement and width) are kept, so the pretrained leaves fit."""
     if init_network is not None and init_network["name"] == config.network:
-        options = {**dict(init_network.get("options", {})), "in_channels": config.in_channels, "head": config.head}
+        options = {"head_features": models.CONV10_FEATURES,  # specs written before the option existed
+                   **dict(init_network.get("options", {})), "in_channels": config.in_channels, "head": config.head}
         return models.build(config.network, **options)
-    return models.build(config.network, in_channels=config.in_channels, head=config.head)
+    return models.build(config.network, in_channels=config.in_channels, head=config.head,
+                        head_features=config.head_features)
 
 
 # ------------------------------------------------------------------------------------------------- loop
@@ -103,7 +105,8 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
     start = time.perf_counter()
     reader, split = dataset_and_split(config, say=say)
     train_idx, val_idx = split.indices(reader, "train"), split.indices(reader, "val")
-    mesh = make_mesh(config.num_devices)
+    mesh = make_mesh(config.num_devices if config.num_devices is not None
+                     else devices_for_batch(config.batch_size, len(jax.devices())))
     n_dev = mesh.devices.size
     if config.batch_size % n_dev:
         raise ValueError(f"--batch-size {config.batch_size} does not split over {n_dev} devices")
@@ -179,9 +182,13 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
             bar = _progress(config, epoch)
             epoch_start = time.perf_counter()
             train_step = train_step_for(epoch)
-            for _ in range(config.batches_per_epoch):
-                batch = next(train_iter)
+            batch = next(train_iter)
+            for i in range(config.batches_per_epoch):
                 state, metrics = train_step(state, put_batch(batch, mesh))
+                # The step runs asynchronously: load the next batch meanwhile, but never past the epoch's
+                # end, so the iterator state saved with the checkpoint is that of the batches consumed.
+                if i + 1 < config.batches_per_epoch:
+                    batch = next(train_iter)
                 loss = float(metrics["loss"])  # syncs; also the non-finite check
                 if not math.isfinite(loss):
                     raise NonFiniteLossError(
@@ -224,6 +231,12 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
                      seconds=time.perf_counter() - start,
                      train_images_per_s=train_images / train_seconds if train_seconds else float("nan"),
                      state=state)
+
+
+def devices_for_batch(batch_size: int, available: int) -> int:
+    """The most devices, at most `available`, that split `batch_size` evenly (the mesh when --num-devices
+    is not given; e.g. batch 4 on 3 host devices uses 2)."""
+    return max(n for n in range(1, max(1, available) + 1) if batch_size % n == 0)
 
 
 def _lr_at(config: TrainConfig, total_steps: int, step: int) -> float:
