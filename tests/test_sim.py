@@ -84,6 +84,30 @@ def test_mask_grasp_closes_across_the_smallest_extent():
     assert mask_grasp(np.zeros((10, 10), bool)) is None
 
 
+def test_finger_clearance_sees_a_neighbour_and_a_too_narrow_grasp():
+    """A 40 px box (5 cm tall) on a table at 0.65 m, a second box 20 px to its right; fx 600 px, so at the box
+    top (0.60 m) a metre is 1000 px and the 2 cm opening margin puts each finger 10 px beyond the grasp's half
+    width, 10 px thick."""
+    from jaxgrasp.grasp import Grasp
+    from jaxgrasp.sim.policies import FingerClearance
+
+    depth = np.full((200, 300), 0.65)
+    depth[80:120, 80:120] = 0.60  # the target, columns 80..119
+    check, fx = FingerClearance(), 600.0
+    across = Grasp(100, 100, 0.0, 44, 20)  # closing along x, 2 px wider than the box each side
+    assert check.margin(depth, across, fx) == pytest.approx(0.05) and check.is_clear(depth, across, fx)
+    along = Grasp(100, 100, math.pi / 2, 44, 20)  # closing along y: the same box is symmetric
+    assert check.is_clear(depth, along, fx)
+    depth[80:120, 150:190] = 0.60  # a neighbour starting 30 px right of the box; the right finger spans 132..142
+    assert check.is_clear(depth, across, fx)
+    depth[80:120, 138:190] = 0.60  # now it reaches under the finger
+    assert check.margin(depth, across, fx) == pytest.approx(0.0) and not check.is_clear(depth, across, fx)
+    assert check.is_clear(depth, along, fx)  # closing along y, the fingers land beside the box, not on it
+    narrow = Grasp(100, 100, math.pi / 2, 10, 20)  # fingers land on the box's own top
+    assert not check.is_clear(depth, narrow, fx)
+    assert check.margin(depth, Grasp(5, 100, 0.0, 44, 20), fx) == -math.inf  # a finger off the image
+
+
 def test_object_split_is_fixed_and_disjoint():
     split = object_split()
     assert len(split["train"]) == 900 and len(split["test"]) == 100

@@ -26,6 +26,9 @@ def parse(argv=None) -> argparse.Namespace:
     policy.add_argument("--oracle", action="store_true",
                         help="ground-truth grasps across each object's smallest extent")
     policy.add_argument("--random", action="store_true", help="random pixel (object or table) and angle")
+    parser.add_argument("--no-clearance", action="store_true",
+                        help="detector: take its best grasp as it is, without first preferring, among its 5 best, "
+                             "those whose fingers have room in the depth frame (jaxgrasp.sim.policies.FingerClearance)")
     parser.add_argument("--mode", choices=("isolated", "clutter"), default="isolated", help="(default: %(default)s)")
     parser.add_argument("--objects", choices=("test", "household", "train"), default="test",
                         help="object set: the 100 test random_urdfs, the household models, or the train ones")
@@ -48,7 +51,7 @@ def parse(argv=None) -> argparse.Namespace:
 def main(argv=None) -> dict:
     args = parse(argv)
     from jaxgrasp.sim.benchmark import BenchmarkConfig, run_benchmark
-    from jaxgrasp.sim.policies import DetectorPolicy, OraclePolicy, RandomPolicy
+    from jaxgrasp.sim.policies import DetectorPolicy, FingerClearance, OraclePolicy, RandomPolicy
 
     if args.oracle:
         policy, note = OraclePolicy(), "oracle (simulator ground truth)"
@@ -62,7 +65,9 @@ def main(argv=None) -> dict:
             from jaxgrasp.detect import GraspDetector
 
             detector = GraspDetector.from_checkpoint(ckpt)
-            policy, note = DetectorPolicy(detector), f"detector {detector.source}"
+            check = None if args.no_clearance else FingerClearance()
+            policy = DetectorPolicy(detector, clearance=check)
+            note = f"detector {detector.source}" + ("" if check else " (no finger-clearance check)")
     config = BenchmarkConfig(mode=args.mode, objects=args.objects, trials=3 if args.quick else args.trials,
                              seed=args.seed, pictures=args.pictures)
     out = args.out or os.path.join("runs", "simulate", f"{policy.name}-{args.mode}-{args.objects}-s{args.seed}")

@@ -133,7 +133,7 @@ def attempt(world: SimWorld, policy: Policy, rng: np.random.Generator, config: B
     obs = world.render()
     t1 = time.perf_counter()
     view = SceneView(depth=obs.depth, rgb=obs.rgb, seg=obs.seg, objects=tuple(world.objects), failures=failures,
-                     workspace=box)
+                     workspace=box, fx=world.camera.intrinsics.fx)
     grasp = policy.propose(view, rng)
     t2 = time.perf_counter()
     record = {"grasp": None, "success": False, "lifted": None, "blocked": False,
@@ -274,6 +274,8 @@ def run_benchmark(policy: Policy, config: BenchmarkConfig, out_dir: str | os.Pat
     record = {
         "policy": getattr(policy, "name", type(policy).__name__), "source": getattr(getattr(policy, "detector", None),
                                                                                  "source", None),
+        "finger_clearance": (dataclasses.asdict(policy.clearance)
+                             if getattr(policy, "clearance", None) is not None else None),
         "config": dataclasses.asdict(config), "camera": {"height_m": world.camera.height,
                                                         "intrinsics": dataclasses.asdict(world.camera.intrinsics)},
         "gripper": dataclasses.asdict(world.gripper_config), "trial_rules": dataclasses.asdict(world.trial),

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from jaxgrasp.grasp import Grasp
+from jaxgrasp.robot.camera import depth_at
 
 MIN_MASK_PIXELS = 30  # an object showing fewer pixels is (nearly) hidden or out of view: not a target
 
@@ -33,6 +34,7 @@ class SceneView:
     objects: tuple[int, ...]
     failures: int = 0
     workspace: tuple[int, int, int, int] | None = None  # x0, y0, x1, y1 pixels: where objects can lie
+    fx: float | None = None  # the camera's focal length in pixels (to size the fingers in the image)
 
 
 class Policy(Protocol):
@@ -104,11 +106,57 @@ class RandomPolicy:
 
 
 @dataclasses.dataclass(frozen=True)
+class FingerClearance:
+    """Whether the open fingers can descend beside a pixel grasp, read from the depth frame alone (what a
+    robot can check before moving): each finger's footprint (its thickness along the closing axis, its width
+    along the jaw), placed where the executor opens it (grasp width + `opening_margin`, see
+    jaxgrasp.sim.benchmark.grasp_target), must lie at least `clearance` deeper than the surface at the
+    grasp centre. A neighbour, or the object itself under a too narrow grasp, fails it. Lengths in metres."""
+
+    opening_margin: float = 0.02
+    finger_thickness: float = 0.01
+    finger_width: float = 0.024
+    clearance: float = 0.01
+
+    def margin(self, depth: np.ndarray, grasp: Grasp, fx: float) -> float:
+        """Depth of the shallowest footprint pixel below the grasp-centre surface (m); -inf off the image."""
+        d = np.asarray(depth, dtype=np.float64)
+        h, w = d.shape
+        if not (0 <= grasp.x <= w - 1 and 0 <= grasp.y <= h - 1):
+            return -math.inf
+        centre = depth_at(d, grasp.x, grasp.y)
+        px = fx / centre  # pixels per metre at the grasp's depth
+        half_open = (grasp.width / px + self.opening_margin) / 2 * px
+        close = np.array([math.cos(grasp.angle), -math.sin(grasp.angle)])  # image x right, y down
+        jaw = np.array([-close[1], close[0]])
+        across = np.linspace(0.0, self.finger_thickness * px, 4)
+        along = np.linspace(-0.5, 0.5, 7) * self.finger_width * px
+        shallowest = math.inf
+        for side in (-1.0, 1.0):
+            pts = (np.array([grasp.x, grasp.y]) + side * (half_open + across)[:, None, None] * close
+                   + along[None, :, None] * jaw).reshape(-1, 2)
+            cols, rows = np.round(pts[:, 0]).astype(int), np.round(pts[:, 1]).astype(int)
+            if (cols < 0).any() or (cols >= w).any() or (rows < 0).any() or (rows >= h).any():
+                return -math.inf
+            vals = d[rows, cols]
+            vals = vals[np.isfinite(vals) & (vals > 0)]
+            if vals.size:
+                shallowest = min(shallowest, float(vals.min()))
+        return shallowest - centre
+
+    def is_clear(self, depth: np.ndarray, grasp: Grasp, fx: float) -> bool:
+        return self.margin(depth, grasp, fx) >= self.clearance
+
+
+@dataclasses.dataclass(frozen=True)
 class DetectorPolicy:
-    """A GraspDetector on the rendered frame: its best grasp (its (k mod n)-th after k failures in a row)."""
+    """A GraspDetector on the rendered frame: of its `max_grasps` best grasps, those whose fingers have room
+    (`clearance`, when the view gives the focal length; None: no check) come first, in quality order, then
+    the rest; the (k mod n)-th of that list after k failures in a row."""
 
     detector: object  # jaxgrasp.detect.GraspDetector
     max_grasps: int = 5
+    clearance: FingerClearance | None = FingerClearance()
     name: str = "detector"
 
     def propose(self, view: SceneView, rng: np.random.Generator) -> Grasp | None:
@@ -116,4 +164,7 @@ class DetectorPolicy:
         use_depth = "depth" in self.detector.spec.channels
         grasps = self.detector.detect(depth=view.depth if use_depth else None, rgb=view.rgb if use_rgb else None,
                                       max_grasps=self.max_grasps)
+        if self.clearance is not None and view.fx is not None and grasps:
+            clear = [self.clearance.is_clear(view.depth, g, view.fx) for g in grasps]
+            grasps = [g for g, c in zip(grasps, clear) if c] + [g for g, c in zip(grasps, clear) if not c]
         return grasps[view.failures % len(grasps)] if grasps else None
