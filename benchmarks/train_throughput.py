@@ -94,7 +94,7 @@ def train_timers(network: str, batch: int, size: int) -> tuple[dict, float]:
     variables = models.random_variables(model, 0)
     lr = 1e-3
     tx = optax.adam(lr)
-    from jaxgrasp.training.loop import devices_for_batch
+    from jaxgrasp.training.state import devices_for_batch
 
     data = synthetic_batch(batch, size)
     n_dev = devices_for_batch(batch, len(jax.devices()))
@@ -146,7 +146,7 @@ def train_section(s: Settings) -> list[dict]:
             best = max((k for k in ips if k.startswith("torch")), key=ips.get)
             import jax
 
-            from jaxgrasp.training.loop import devices_for_batch
+            from jaxgrasp.training.state import devices_for_batch
 
             rows.append({"network": s.network, "size": size, "batch": batch, "compile_s": compile_s, "stats": st,
                          "jax_devices": devices_for_batch(batch, len(jax.devices())),

@@ -45,7 +45,7 @@ def test_user_flags_and_opt_out_win():
 
 
 def test_the_mesh_takes_the_most_devices_that_split_the_batch():
-    from jaxgrasp.training.loop import devices_for_batch
+    from jaxgrasp.training.state import devices_for_batch
 
     assert devices_for_batch(4, 2) == 2
     assert devices_for_batch(4, 3) == 2  # 3 does not split 4

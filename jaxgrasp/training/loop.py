@@ -32,7 +32,7 @@ from jaxgrasp.training.config import TrainConfig
 from jaxgrasp.training.data import dataset_and_split, pipeline_config
 from jaxgrasp.training.evaluate import decode_distance, evaluate
 from jaxgrasp.training.logs import MetricsLog
-from jaxgrasp.training.state import TrainState, create_state, make_mesh
+from jaxgrasp.training.state import TrainState, create_state, devices_for_batch, make_mesh
 from jaxgrasp.training.step import make_eval_step, make_train_step, put_batch, put_replicated
 
 logger = logging.getLogger(__name__)
@@ -182,7 +182,7 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
             bar = _progress(config, epoch)
             epoch_start = time.perf_counter()
             train_step = train_step_for(epoch)
-            batch = next(train_iter)
+            batch = next(train_iter) if config.batches_per_epoch else None
             for i in range(config.batches_per_epoch):
                 state, metrics = train_step(state, put_batch(batch, mesh))
                 # The step runs asynchronously: load the next batch meanwhile, but never past the epoch's
@@ -231,12 +231,6 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
                      seconds=time.perf_counter() - start,
                      train_images_per_s=train_images / train_seconds if train_seconds else float("nan"),
                      state=state)
-
-
-def devices_for_batch(batch_size: int, available: int) -> int:
-    """The most devices, at most `available`, that split `batch_size` evenly (the mesh when --num-devices
-    is not given; e.g. batch 4 on 3 host devices uses 2)."""
-    return max(n for n in range(1, max(1, available) + 1) if batch_size % n == 0)
 
 
 def _lr_at(config: TrainConfig, total_steps: int, step: int) -> float:

@@ -62,6 +62,12 @@ def make_mesh(num_devices: int | None = None) -> Mesh:
     return Mesh(np.asarray(devices), (DATA_AXIS,))
 
 
+def devices_for_batch(batch_size: int, available: int) -> int:
+    """The most devices, at most `available`, that split `batch_size` evenly (the mesh when --num-devices
+    is not given; e.g. batch 4 on 3 host devices uses 2)."""
+    return max(n for n in range(1, max(1, available) + 1) if batch_size % n == 0)
+
+
 def replicated(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec())
 
