@@ -199,6 +199,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (default: the cores; XLA always uses one per core)")
     parser.add_argument("--skip-pipeline", action="store_true", help="skip the grain pipeline section")
+    parser.add_argument("--batches", type=int, nargs="+", default=None,
+                        help="train-step batch sizes (default 8 32; 32 at 300 px needs more than 24 GiB with both "
+                             "JAX meshes and torch in one process)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=None, help="train-step input sizes (default 300 128)")
     args = parser.parse_args(argv)
 
     # As the training entry points do: one XLA host device per core (the 'jax' rows split the batch over
@@ -211,6 +215,10 @@ def main(argv=None) -> dict:
     s = QUICK if args.quick else Settings()
     if args.repeats:
         s = dataclasses.replace(s, repeats=args.repeats)
+    if args.batches:
+        s = dataclasses.replace(s, batches=tuple(args.batches))
+    if args.sizes:
+        s = dataclasses.replace(s, sizes=tuple(args.sizes))
     env = environment(runtime.allocator_description())
     print_environment(env)
     result: dict = {"benchmark": "train_throughput", "quick": args.quick, "environment": env,
