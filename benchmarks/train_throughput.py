@@ -75,7 +75,8 @@ def synthetic_batch(batch: int, size: int, seed: int = 0) -> dict:
 
 
 def train_timers(network: str, batch: int, size: int) -> tuple[dict, float]:
-    """Blocking one-step calls ('jax', 'torch-nchw', 'torch-channels_last') and the JAX step's compile seconds."""
+    """Blocking one-step calls ('jax', 'jax-1-device' when there are several, 'torch-nchw',
+    'torch-channels_last'), the JAX step's compile seconds and the devices 'jax' splits the batch over."""
     import copy
 
     import jax
@@ -133,23 +134,19 @@ def train_timers(network: str, batch: int, size: int) -> tuple[dict, float]:
             loss.item()
         return run
 
-    return {**jax_fns, **{f"torch-{layout}": torch_step(layout) for layout in TORCH_LAYOUTS}}, compile_s
+    return {**jax_fns, **{f"torch-{layout}": torch_step(layout) for layout in TORCH_LAYOUTS}}, compile_s, n_dev
 
 
 def train_section(s: Settings) -> list[dict]:
     rows = []
     for size in s.sizes:
         for batch in s.batches:
-            fns, compile_s = train_timers(s.network, batch, size)
+            fns, compile_s, n_dev = train_timers(s.network, batch, size)
             st = {k: stats_ms(v) for k, v in interleaved(fns, s.repeats, s.warmup).items()}
             ips = {k: batch / (v["median_ms"] / 1e3) for k, v in st.items()}
             best = max((k for k in ips if k.startswith("torch")), key=ips.get)
-            import jax
-
-            from jaxgrasp.training.state import devices_for_batch
-
             rows.append({"network": s.network, "size": size, "batch": batch, "compile_s": compile_s, "stats": st,
-                         "jax_devices": devices_for_batch(batch, len(jax.devices())),
+                         "jax_devices": n_dev,
                          "images_per_s": ips, "best_torch": best,
                          "ratio_jax_over_best_torch": st["jax"]["median_ms"] / st[best]["median_ms"]})
     return rows

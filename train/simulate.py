@@ -51,6 +51,7 @@ def parse(argv=None) -> argparse.Namespace:
 def main(argv=None) -> dict:
     args = parse(argv)
     from jaxgrasp.sim.benchmark import BenchmarkConfig, run_benchmark
+    from jaxgrasp.sim.world import GripperConfig
     from jaxgrasp.sim.policies import DetectorPolicy, FingerClearance, OraclePolicy, RandomPolicy
 
     if args.oracle:
@@ -65,7 +66,10 @@ def main(argv=None) -> dict:
             from jaxgrasp.detect import GraspDetector
 
             detector = GraspDetector.from_checkpoint(ckpt)
-            check = None if args.no_clearance else FingerClearance()
+            gripper = GripperConfig()  # the world's gripper, the benchmark's opening margin
+            check = None if args.no_clearance else FingerClearance(
+                opening_margin=BenchmarkConfig.opening_margin, finger_thickness=gripper.finger_thickness,
+                finger_width=gripper.finger_width)
             policy = DetectorPolicy(detector, clearance=check)
             note = f"detector {detector.source}" + ("" if check else " (no finger-clearance check)")
     config = BenchmarkConfig(mode=args.mode, objects=args.objects, trials=3 if args.quick else args.trials,

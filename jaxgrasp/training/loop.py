@@ -32,7 +32,7 @@ from jaxgrasp.training.config import TrainConfig
 from jaxgrasp.training.data import dataset_and_split, pipeline_config
 from jaxgrasp.training.evaluate import decode_distance, evaluate
 from jaxgrasp.training.logs import MetricsLog
-from jaxgrasp.training.state import TrainState, create_state, devices_for_batch, make_mesh
+from jaxgrasp.training.state import TrainState, create_state, make_mesh
 from jaxgrasp.training.step import make_eval_step, make_train_step, put_batch, put_replicated
 
 logger = logging.getLogger(__name__)
@@ -105,8 +105,7 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
     start = time.perf_counter()
     reader, split = dataset_and_split(config, say=say)
     train_idx, val_idx = split.indices(reader, "train"), split.indices(reader, "val")
-    mesh = make_mesh(config.num_devices if config.num_devices is not None
-                     else devices_for_batch(config.batch_size, len(jax.devices())))
+    mesh = make_mesh(config.num_devices, batch_size=config.batch_size)
     n_dev = mesh.devices.size
     if config.batch_size % n_dev:
         raise ValueError(f"--batch-size {config.batch_size} does not split over {n_dev} devices")

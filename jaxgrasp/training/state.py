@@ -52,9 +52,12 @@ def create_state(variables: dict, tx: optax.GradientTransformation, seed: int) -
     )
 
 
-def make_mesh(num_devices: int | None = None) -> Mesh:
-    """A 1-D mesh over the first `num_devices` local devices (all by default), axis name `data`."""
+def make_mesh(num_devices: int | None = None, batch_size: int | None = None) -> Mesh:
+    """A 1-D mesh over the first `num_devices` local devices, axis name `data`. By default all of them, or
+    with `batch_size` the most that split it evenly (`devices_for_batch`)."""
     devices = jax.devices()
+    if num_devices is None and batch_size is not None:
+        num_devices = devices_for_batch(batch_size, len(devices))
     if num_devices is not None:
         if num_devices > len(devices):
             raise ValueError(f"asked for {num_devices} devices, {len(devices)} available: {devices}")
