@@ -6,7 +6,9 @@
 Measures, on random weights (speed does not depend on them; the same weights in both libraries):
 
 - forward latency of squeezenet, cbam-squeezenet, cbam-aspp-squeezenet at 300x300 depth, batch 1 and 8:
-  JAX (jit, eval mode) and the torch mirror (eval, inference_mode) in NCHW and channels_last, in this one
+  JAX (jit, eval mode; also with its BatchNorms folded into the convolutions, `jax-folded`, which is what
+  `GraspDetector` runs; and, for a batch that splits over the host devices `configure_cpu` starts, with the
+  batch split over them, `jax-mesh`) and the torch mirror (eval, inference_mode) in NCHW and channels_last, in this one
   process, interleaved after warm-up; median, IQR, min/max, images/s, JAX / best torch; compile time;
   FLOPs per image from XLA's cost analysis and the achieved fraction of a measured float32 matmul rate;
 - grasp decoding per image: the host reference (scipy) against `jaxgrasp.device_decode` (float64, float32);
@@ -80,9 +82,12 @@ class Bench:
         import torch
 
         from jaxgrasp import models
+        from jaxgrasp.models.fold import fold_batchnorm
 
+        self.fold_batchnorm = fold_batchnorm
         self.jax, self.np, self.torch, self.models = jax, np, torch, models
         self._nets: dict = {}
+        self._folded: dict = {}
         self._compiled: dict = {}
 
     def network(self, name: str):
@@ -99,13 +104,20 @@ class Bench:
             net.eval()
             net_cl = copy.deepcopy(net).to(memory_format=self.torch.channels_last).eval()
             self._nets[name] = (model, variables, {"nchw": net, "channels_last": net_cl})
+            self._folded[name] = self.jax.device_put(self.fold_batchnorm(model, variables)[1])
         return self._nets[name]
 
-    def forward(self, name: str, shape: tuple[int, int, int, int]):
-        """(compiled forward, compile seconds, XLA's FLOPs) of `name` for NHWC `shape`."""
-        key = (name, shape)
+    def variables(self, name: str, folded: bool = False):
+        _, variables, _ = self.network(name)
+        return self._folded[name] if folded else variables
+
+    def forward(self, name: str, shape: tuple[int, int, int, int], folded: bool = False):
+        """(compiled forward, compile seconds, XLA's FLOPs) of `name` for NHWC `shape`; `folded`: with its
+        BatchNorms folded into the convolutions (`jaxgrasp.models.fold`, what GraspDetector runs)."""
+        key = (name, shape, folded)
         if key not in self._compiled:
-            model, variables, _ = self.network(name)
+            model = self.network(name)[0].clone(fold_bn=folded)
+            variables = self.variables(name, folded)
             fn = self.jax.jit(lambda v, x: model.apply(v, x, train=False))
             x = self.jax.ShapeDtypeStruct(shape, self.np.float32)
             start = time.perf_counter()
@@ -127,15 +139,38 @@ class Bench:
         cl = xt.contiguous(memory_format=self.torch.channels_last)
         return x, self.jax.device_put(x), {"nchw": xt, "channels_last": cl}
 
+    def mesh_forward(self, name: str, shape):
+        """(compiled forward, its input) with the batch split over the host devices (`make_mesh`, as `fit`
+        splits a training batch), or None when the batch does not split over more than one."""
+        from jaxgrasp.training.state import make_mesh
+        from jaxgrasp.training.step import put_batch, put_replicated
+
+        key = (name, shape, "mesh")
+        if key not in self._compiled:
+            mesh = make_mesh(batch_size=shape[0])
+            self._compiled[key] = None
+            if mesh.devices.size > 1:
+                model, variables, _ = self.network(name)
+                x = put_batch({"image": self.inputs(shape)[0]}, mesh, keys=("image",))["image"]
+                v = put_replicated(variables, mesh)
+                fn = self.jax.jit(lambda v, x: model.apply(v, x, train=False))
+                self._compiled[key] = (fn.lower(v, x).compile(), v, x, int(mesh.devices.size))
+        return self._compiled[key]
+
     def timers(self, name: str, shape):
-        """Blocking zero-argument calls: 'jax', 'torch-nchw', 'torch-channels_last'."""
-        compiled, _, _ = self.forward(name, shape)
-        _, variables, nets = self.network(name)
+        """Blocking zero-argument calls: 'jax', 'jax-folded' (BatchNorms folded), 'jax-mesh' (the batch split
+        over the host devices, when it splits), 'torch-nchw', 'torch-channels_last'."""
+        _, _, nets = self.network(name)
         _, xj, xt = self.inputs(shape)
         torch, jax = self.torch, self.jax
+        meshed = self.mesh_forward(name, shape)
 
-        def run_jax():
-            jax.block_until_ready(compiled(variables, xj))
+        def jax_run(folded):
+            compiled, variables = self.forward(name, shape, folded)[0], self.variables(name, folded)
+
+            def run():
+                jax.block_until_ready(compiled(variables, xj))
+            return run
 
         def torch_run(layout):
             def run():
@@ -143,14 +178,18 @@ class Bench:
                     nets[layout](xt[layout])
             return run
 
-        return {"jax": run_jax, **{f"torch-{layout}": torch_run(layout) for layout in TORCH_LAYOUTS}}
+        fns = {"jax": jax_run(False), "jax-folded": jax_run(True)}
+        if meshed is not None:
+            compiled, v, x, _ = meshed
+            fns["jax-mesh"] = lambda: jax.block_until_ready(compiled(v, x))
+        return {**fns, **{f"torch-{layout}": torch_run(layout) for layout in TORCH_LAYOUTS}}
 
-    def parity(self, name: str, shape) -> float:
+    def parity(self, name: str, shape, folded: bool = False) -> float:
         """Largest |JAX - torch| over the output maps for the same weights and input (a sanity check)."""
-        compiled, _, _ = self.forward(name, shape)
-        _, variables, nets = self.network(name)
+        compiled, _, _ = self.forward(name, shape, folded)
+        _, _, nets = self.network(name)
         _, xj, xt = self.inputs(shape)
-        out = self.jax.device_get(compiled(variables, xj))
+        out = self.jax.device_get(compiled(self.variables(name, folded), xj))
         with self.torch.inference_mode():
             outs = nets["nchw"](xt["nchw"])
         return max(float(self.np.abs(out[k] - t.numpy().transpose(0, 2, 3, 1)).max())
@@ -191,8 +230,13 @@ def forward_section(bench: Bench, s: Settings, peak: float) -> list[dict]:
                    "images_per_s": {k: batch / (v["median_ms"] / 1e3) for k, v in st.items()},
                    "best_torch": best_torch,
                    "ratio_jax_over_best_torch": st["jax"]["median_ms"] / st[best_torch]["median_ms"],
+                   "ratio_jax_folded_over_best_torch": st["jax-folded"]["median_ms"] / st[best_torch]["median_ms"],
+                   "jax_mesh_devices": (bench.mesh_forward(name, shape) or (None,) * 3 + (1,))[3],
+                   **({"ratio_jax_mesh_over_best_torch": st["jax-mesh"]["median_ms"] / st[best_torch]["median_ms"]}
+                      if "jax-mesh" in st else {}),
                    "jax_flops_per_s": flops / jax_s, "jax_fraction_of_matmul": flops / jax_s / peak,
-                   "max_abs_diff_jax_torch": bench.parity(name, shape)}
+                   "max_abs_diff_jax_torch": bench.parity(name, shape),
+                   "max_abs_diff_jax_folded_torch": bench.parity(name, shape, folded=True)}
             rows.append(row)
     return rows
 
@@ -203,7 +247,8 @@ def print_forward(rows: list[dict]) -> None:
         for impl, st in r["stats"].items():
             flat.append({"network": r["network"], "batch": r["batch"], "impl": impl, **st,
                          "img_s": r["images_per_s"][impl],
-                         "ratio": r["ratio_jax_over_best_torch"] if impl == "jax" else None,
+                         "ratio": r[f"ratio_{impl.replace('-', '_')}_over_best_torch"] if impl.startswith("jax")
+                         else None,
                          "compile_s": r["compile_s"] if impl == "jax" else None,
                          "gflop_img": r["flops_per_image"] / 1e9 if impl == "jax" else None,
                          "frac": r["jax_fraction_of_matmul"] if impl == "jax" else None})
@@ -282,8 +327,8 @@ def detect_section(bench: Bench, s: Settings) -> dict:
     try:
         for size in s.detect_input_sizes:
             spec = InputSpec(input_size=size, crop_size=min(300, h, w))  # GG-CNN's 300 px centre crop
-            compiled, _, _ = bench.forward(out["network"], (1, size, size, 1))
-            _, variables, _ = bench.network(out["network"])
+            compiled, _, _ = bench.forward(out["network"], (1, size, size, 1), folded=True)
+            variables = bench.variables(out["network"], folded=True)  # as GraspDetector.from_checkpoint runs
             jax = bench.jax
 
             def predict(x, compiled=compiled):
@@ -376,8 +421,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--child-repeats", type=int, default=15, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
-    if not args.no_tune:
-        runtime.tune_glibc_malloc()  # before JAX and torch allocate anything; a no-op with JAXGRASP_NO_TUNING=1
+    # As the entry points do, before JAX and torch start: one XLA host device per core ('jax-mesh' splits a
+    # batch over them; the other JAX rows run on one) and glibc malloc tuned (JAXGRASP_NO_TUNING=1: neither).
+    # A malloc child keeps one device, as its stock-glibc sibling (JAXGRASP_NO_TUNING=1) has.
+    runtime.configure_cpu(host_devices=1 if args.malloc_child else None, tune_malloc=not args.no_tune)
     import torch
 
     torch.set_num_threads(args.threads or runtime.cpu_count())
@@ -411,8 +458,9 @@ def main(argv=None) -> dict:
         print(f"\n== forward, {s.size}x{s.size} depth, random weights ==")
         result["forward"] = forward_section(bench, s, peak["flops_per_s"])
         print_forward(result["forward"])
-        print("max |jax - torch| per network/batch: "
-              + ", ".join(f"{r['network']}/{r['batch']}: {r['max_abs_diff_jax_torch']:.1e}" for r in result["forward"]))
+        print("max |jax - torch| (unfolded, folded) per network/batch: "
+              + ", ".join(f"{r['network']}/{r['batch']}: {r['max_abs_diff_jax_torch']:.1e}, "
+                          f"{r['max_abs_diff_jax_folded_torch']:.1e}" for r in result["forward"]))
         lap("forward")
 
         print(f"\n== grasp decoding, per image ({s.decode_batch} maps of {s.size}x{s.size}, top {s.top_k}, "

@@ -187,8 +187,9 @@ def run_config(cell: Cell, seed: int, budget: Budget, paths: Paths):
 
     init = str(relative(source_config(cell, seed, budget, paths).ckpt_dir)) if cell.source else "none"
     base = parse_config(["--init", init])
-    extra = {} if cell.source else {"freeze": (), "reinit": ()}  # from scratch everything trains (whatever
-    # train.finetune's defaults say for --init none)
+    # Transfer follows the paper: the whole backbone frozen (train.finetune's own default leaves fire8, fire9
+    # and cbam2 trainable). From scratch everything trains, whatever the defaults say for --init none.
+    extra = {"freeze": ("backbone",)} if cell.source else {"freeze": (), "reinit": ()}
     return dataclasses.replace(base, epochs=budget.multi_epochs, batches_per_epoch=budget.multi_batches_per_epoch,
                                synthetic_count=budget.multi_count, split=budget.multi_fractions[0],
                                **common, **extra).validate()

@@ -9,9 +9,10 @@ Measures images per second of
   `make_mesh`, as `training.loop.fit` builds them; Adam, `grasp_loss` = sum of four MSE terms, train mode)
   against the torch mirror's step (same weights, train mode, Adam, the same four MSE terms) in NCHW and
   channels_last, batch 8 and 32, at 300x300 and at the default working size (128), interleaved after
-  warm-up, plus the train step's compile time. Like the training entry points, the script starts XLA with
-  one host device per core (`jaxgrasp.runtime.configure_cpu`): 'jax' splits the batch over them (the
-  data-parallel mesh of `fit`), 'jax-1-device' runs the same step on one of them;
+  warm-up, plus the train step's compile time and each row's peak memory. Each (size, batch) row runs in
+  a child process of its own, its implementations alternating inside it. Like the training entry points,
+  the script starts XLA with one host device per core (`jaxgrasp.runtime.configure_cpu`): 'jax' splits the
+  batch over them (the data-parallel mesh of `fit`), 'jax-1-device' runs the same step on one of them;
 - the grain pipeline (`jaxgrasp.data.pipeline.make_loader` over the default synthetic data set, training
   augmentation, as `training.data.dataset_and_split` / `pipeline_config` set it up) with 0, 1 and 2 worker
   processes, so that one sees whether data or compute bounds training.
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import pathlib
 import sys
 import time
@@ -137,18 +139,42 @@ def train_timers(network: str, batch: int, size: int) -> tuple[dict, float]:
     return {**jax_fns, **{f"torch-{layout}": torch_step(layout) for layout in TORCH_LAYOUTS}}, compile_s, n_dev
 
 
-def train_section(s: Settings) -> list[dict]:
+def measure_config(s: Settings, size: int, batch: int) -> dict:
+    """One (size, batch) row, measured in this process; also its peak resident memory."""
+    import resource
+
+    fns, compile_s, n_dev = train_timers(s.network, batch, size)
+    st = {k: stats_ms(v) for k, v in interleaved(fns, s.repeats, s.warmup).items()}
+    ips = {k: batch / (v["median_ms"] / 1e3) for k, v in st.items()}
+    best = max((k for k in ips if k.startswith("torch")), key=ips.get)
+    return {"network": s.network, "size": size, "batch": batch, "compile_s": compile_s, "stats": st,
+            "jax_devices": n_dev, "images_per_s": ips, "best_torch": best,
+            "ratio_jax_over_best_torch": st["jax"]["median_ms"] / st[best]["median_ms"],
+            "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+
+
+def train_section(s: Settings, child_args: list[str]) -> list[dict]:
+    """Each (size, batch) in a child process of its own: memory freed by one library stays in glibc's
+    arenas (more so with the mallopt tuning), so one process for all of them ran out of 24 GiB at batch 32,
+    300 px. A child that fails (killed for memory, say) becomes a row with the error; the run goes on."""
+    import subprocess
+    import tempfile
+
     rows = []
     for size in s.sizes:
         for batch in s.batches:
-            fns, compile_s, n_dev = train_timers(s.network, batch, size)
-            st = {k: stats_ms(v) for k, v in interleaved(fns, s.repeats, s.warmup).items()}
-            ips = {k: batch / (v["median_ms"] / 1e3) for k, v in st.items()}
-            best = max((k for k in ips if k.startswith("torch")), key=ips.get)
-            rows.append({"network": s.network, "size": size, "batch": batch, "compile_s": compile_s, "stats": st,
-                         "jax_devices": n_dev,
-                         "images_per_s": ips, "best_torch": best,
-                         "ratio_jax_over_best_torch": st["jax"]["median_ms"] / st[best]["median_ms"]})
+            with tempfile.TemporaryDirectory() as tmp:
+                out = pathlib.Path(tmp) / "row.json"
+                cmd = [sys.executable, __file__, "--one", str(size), str(batch), "--out", str(out), *child_args]
+                print(f"  size {size}, batch {batch}: child process", flush=True)
+                proc = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)
+                if proc.returncode == 0 and out.exists():
+                    rows.append(json.loads(out.read_text()))
+                    continue
+            why = (f"killed by signal {-proc.returncode} (9: most likely out of memory)" if proc.returncode < 0
+                   else f"exit status {proc.returncode}: {proc.stderr.strip().splitlines()[-1:]}")
+            print(f"  size {size}, batch {batch}: {why}", flush=True)
+            rows.append({"network": s.network, "size": size, "batch": batch, "error": why})
     return rows
 
 
@@ -196,10 +222,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (default: the cores; XLA always uses one per core)")
     parser.add_argument("--skip-pipeline", action="store_true", help="skip the grain pipeline section")
-    parser.add_argument("--batches", type=int, nargs="+", default=None,
-                        help="train-step batch sizes (default 8 32; 32 at 300 px needs more than 24 GiB with both "
-                             "JAX meshes and torch in one process)")
+    parser.add_argument("--batches", type=int, nargs="+", default=None, help="train-step batch sizes (default 8 32)")
     parser.add_argument("--sizes", type=int, nargs="+", default=None, help="train-step input sizes (default 300 128)")
+    parser.add_argument("--one", type=int, nargs=2, metavar=("SIZE", "BATCH"), default=None,
+                        help=argparse.SUPPRESS)  # the child process of one train-step row: writes it to --out
     args = parser.parse_args(argv)
 
     # As the training entry points do: one XLA host device per core (the 'jax' rows split the batch over
@@ -216,6 +242,14 @@ def main(argv=None) -> dict:
         s = dataclasses.replace(s, batches=tuple(args.batches))
     if args.sizes:
         s = dataclasses.replace(s, sizes=tuple(args.sizes))
+    if args.one:
+        row = measure_config(s, *args.one)
+        pathlib.Path(args.out).write_text(json.dumps(row))
+        return row
+    child_args = [f"--repeats={s.repeats}"] + [flag for flag, on in [("--quick", args.quick),
+                                                                       ("--no-tune", args.no_tune)] if on]
+    if args.threads:
+        child_args.append(f"--threads={args.threads}")
     env = environment(runtime.allocator_description())
     print_environment(env)
     result: dict = {"benchmark": "train_throughput", "quick": args.quick, "environment": env,
@@ -223,22 +257,26 @@ def main(argv=None) -> dict:
     start = time.perf_counter()
 
     print(f"\n== train step, {s.network}, Adam, sum of four MSE terms, train mode ==")
-    result["train_step"] = rows = train_section(s)
+    result["train_step"] = rows = train_section(s, child_args)
     print(table([{"size": r["size"], "batch": r["batch"], "impl": k, **v, "img_s": r["images_per_s"][k],
                   "ratio": r["ratio_jax_over_best_torch"] if k == "jax" else None,
-                  "compile_s": r["compile_s"] if k == "jax" else None}
-                 for r in rows for k, v in r["stats"].items()],
+                  "compile_s": r["compile_s"] if k == "jax" else None,
+                  "rss": r["peak_rss_gib"] if k == "jax" else None}
+                 for r in rows for k, v in r.get("stats", {}).items()],
                 [("size", "size", "d"), ("B", "batch", "d"), ("impl", "impl", ""), ("median ms", "median_ms", ".1f"),
                  ("q1", "q1_ms", ".1f"), ("q3", "q3_ms", ".1f"), ("min", "min_ms", ".1f"), ("max", "max_ms", ".1f"),
                  ("img/s", "img_s", ".1f"), ("jax/best torch (time)", "ratio", ".2f"),
-                 ("compile s", "compile_s", ".1f")]))
+                 ("compile s", "compile_s", ".1f"), ("peak GiB (row)", "rss", ".1f")]))
+    for r in rows:
+        if "error" in r:
+            print(f"size {r['size']}, batch {r['batch']}: not measured, {r['error']}")
     if not args.skip_pipeline:
         print(f"\n== grain pipeline, training augmentation, batch {s.pipeline_batch} ==")
         result["pipeline"] = prow = pipeline_section(s)
         print(table(prow, [("input", "input_size", "d"), ("workers", "workers", "d"),
                            ("img/s", "images_per_s", ".1f"), ("first batch s", "first_batch_s", ".2f"),
                            ("data set", "dataset", "")]))
-        jax_ips = {(r["size"], r["batch"]): r["images_per_s"]["jax"] for r in rows}
+        jax_ips = {(r["size"], r["batch"]): r["images_per_s"]["jax"] for r in rows if "error" not in r}
         for p in prow:
             steps = [v for (size, _), v in jax_ips.items() if size == p["input_size"]]
             if steps:

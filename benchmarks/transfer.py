@@ -4,7 +4,7 @@ The paper's claim: fine-tuning the single-object network converges within about 
 multi-object set. This script measures it on one fixed 7:3 split of the default fine-tuning set (60 synthetic
 scenes, the test part untouched by training): for each training-set size (default 10, 20 and 42 scenes, nested
 subsets of the 42 training scenes) and each seed, it runs `train.finetune`'s configuration twice on the same
-budget: from `--init` (backbone frozen, head re-initialised: the command's defaults) and from scratch
+budget: from `--init` (backbone frozen up to fire7, head re-initialised: the command's defaults) and from scratch
 (`--init none`, everything trained). Per epoch it records object-level top-1 success on the test scenes (and
 the single-grasp top-1), then writes
 
@@ -164,7 +164,8 @@ def main(argv=None) -> dict:
     header = (f"Transfer vs scratch on {base.synthetic_count} synthetic multi-object scenes "
               f"({len(full_split.names['val'])} test scenes), {base.network}, {args.epochs} epochs x "
               f"{args.batches_per_epoch} batches of {base.batch_size} at {base.input_size}px, seeds {args.seeds}; "
-              f"transfer = --init {init.name} with the backbone frozen and the head re-initialised, "
+              f"transfer = --init {init.name} with --freeze {' '.join(base.freeze)} and --reinit "
+              f"{' '.join(base.reinit)}, "
               f"scratch = --init none with everything trained. Command: `"
               + " ".join(["python -m benchmarks.transfer", *(argv or [])]) + "`")
     report = {"config": {**vars(args), "network": base.network, "input_size": base.input_size,

@@ -133,11 +133,13 @@ class CheckpointStore:
     def best_step(self) -> int | None:
         return self._manager.best_step()
 
-    def _resolve(self, step: int | str | None) -> int:
+    def resolve(self, step: int | str | None) -> int:
+        """The step that ``step`` names: an int (checked), None or "latest", or "best" (by validation
+        accuracy; the latest when none was recorded, as for an import, which has no metrics)."""
         if step in (None, "latest"):
             resolved = self.latest_step()
         elif step == "best":
-            resolved = self.best_step()
+            resolved = self.best_step() if self.best_step() is not None else self.latest_step()
         else:
             resolved = int(step)
             if resolved not in self.steps():
@@ -151,7 +153,7 @@ class CheckpointStore:
 
     def read_json(self, item: str, step: int | str | None = None) -> dict | None:
         """The ``network``, ``config`` or ``data`` JSON item, or None when that step did not save it."""
-        resolved = self._resolve(step)
+        resolved = self.resolve(step)
         if not self._has_item(resolved, item):
             return None
         out = self._manager.restore(resolved, args=ocp.args.Composite(**{item: ocp.args.JsonRestore()}))
@@ -162,7 +164,7 @@ class CheckpointStore:
 
         A stored tree that differs from ``target`` is an error naming the first mismatched path.
         """
-        resolved = self._resolve(step)
+        resolved = self.resolve(step)
         self._check(resolved, "variables", target)
         out = self._manager.restore(resolved, args=ocp.args.Composite(
             variables=ocp.args.StandardRestore(_abstract(target))))
@@ -170,7 +172,7 @@ class CheckpointStore:
 
     def restore_train(self, target: Mapping[str, Any], step: int | str | None = None) -> dict:
         """Restore the optimiser state, step, epoch and key saved for resuming."""
-        resolved = self._resolve(step)
+        resolved = self.resolve(step)
         if not self._has_item(resolved, "train"):
             raise CheckpointError(f"{self.directory}/{resolved}: holds no training state (not resumable)")
         self._check(resolved, "train", target)
@@ -217,7 +219,7 @@ def save_variables(directory: str | os.PathLike, variables: Mapping[str, Any], n
 def load_network(directory: str | os.PathLike, step: int | str | None = None) -> tuple[dict, dict, dict | None]:
     """Open a checkpoint directory: returns (network spec, variables, config), building the net to restore.
 
-    ``step`` may be an int, "latest" (default) or "best".
+    ``step`` may be an int, "latest" (default) or "best" (see ``CheckpointStore.resolve``).
     """
     from jaxgrasp import models  # models never import checkpoint, so this stays one-way
 

@@ -94,17 +94,10 @@ class ExportedModel:
 def read_checkpoint(directory: str | os.PathLike, step: int | str | None = None) -> tuple[dict, dict, dict | None, int]:
     """(network spec, variables, stored config or None, step) of a checkpoint; ``step`` None or 'best': the
     best step by validation accuracy when the run recorded one, else the latest (an import has no metrics)."""
-    from jaxgrasp.checkpoint import CheckpointError, CheckpointStore, load_network
+    from jaxgrasp.checkpoint import CheckpointStore, load_network
 
     with CheckpointStore(directory, read_only=True) as store:
-        if step in (None, "best"):
-            resolved = store.best_step() if store.best_step() is not None else store.latest_step()
-        elif step == "latest":
-            resolved = store.latest_step()
-        else:
-            resolved = int(step)
-        if resolved is None:
-            raise CheckpointError(f"{store.directory}: holds no finished checkpoint")
+        resolved = store.resolve("best" if step is None else step)
     network, variables, config = load_network(directory, resolved)
     return network, variables, config, int(resolved)
 
@@ -124,18 +117,19 @@ def read_for_inference(directory: str | os.PathLike, step: int | str | None = No
 
 
 @functools.lru_cache(maxsize=8)
-def _jax_forward(spec_json: str):
+def _jax_forward(spec_json: str, folded: bool):
     import jax
 
     from jaxgrasp import models
 
-    model = models.build_from_spec(json.loads(spec_json))
+    model = models.build_from_spec(json.loads(spec_json)).clone(fold_bn=folded)
     return jax.jit(lambda v, x: model.apply(v, x, train=False))
 
 
-def jax_forward(network: Mapping[str, Any]):
-    """The jitted eval forward ``(variables, x) -> maps`` of a network spec, one per spec per process."""
-    return _jax_forward(json.dumps(network, sort_keys=True))
+def jax_forward(network: Mapping[str, Any], *, folded: bool = False):
+    """The jitted eval forward ``(variables, x) -> maps`` of a network spec, one per spec per process.
+    ``folded``: the network without BatchNorms, for variables from ``jaxgrasp.models.fold.fold_batchnorm``."""
+    return _jax_forward(json.dumps(network, sort_keys=True), bool(folded))
 
 
 def torch_mirror(network: Mapping[str, Any], variables: Mapping[str, Any]):

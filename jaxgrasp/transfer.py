@@ -14,6 +14,8 @@ patterns is taken, an item may also be the name of a preset:
 
 ==========  ===========================================================================================
 backbone    stem, fire2..fire9, cbam1, cbam2 (what the pretrained feature extractor is)
+early       stem, cbam1, fire2..fire7: the backbone without its top (fire8, fire9, cbam2), what
+            ``train.finetune`` freezes by default, so the top can adapt to the new scenes
 head        conv10, aspp, pos_output, cos_output, sin_output, width_output, angle_output
 none        nothing
 all         everything
@@ -50,6 +52,7 @@ from jaxgrasp.models.layers import path_matched
 COLLECTIONS = ("params", "batch_stats")
 PRESETS: dict[str, tuple[str, ...]] = {
     "backbone": ("stem", "fire[2-9]", "cbam[12]"),
+    "early": ("stem", "cbam1", "fire[2-7]"),
     "head": ("conv10", "aspp", "pos_output", "cos_output", "sin_output", "width_output", "angle_output"),
     "none": (),
     "all": (".*",),
@@ -167,12 +170,9 @@ def read_checkpoint(directory: str | os.PathLike, step: int | str | None = None)
     ``step`` None: the best step by validation accuracy when the run recorded one, else the latest (an
     import has one step, no metrics). Restores into the abstract variables of the checkpoint's own network.
     """
-    from jaxgrasp.checkpoint import CheckpointStore, load_network
+    from jaxgrasp.checkpoint import load_network
 
-    if step is None:
-        with CheckpointStore(directory, read_only=True) as store:
-            step = store.best_step() if store.best_step() is not None else store.latest_step()
-    network, variables, _ = load_network(directory, step)
+    network, variables, _ = load_network(directory, "best" if step is None else step)
     return network, variables
 
 

@@ -40,11 +40,16 @@ def test_inference_quick(tmp_path):
     assert r["matmul"]["flops_per_s"] > 1e8
     assert len(r["forward"]) == 2  # quick: one network, batch 1 and 2
     for row in r["forward"]:
-        assert set(row["stats"]) == IMPLS and all(STATS <= set(v) for v in row["stats"].values())
-        assert set(row["images_per_s"]) == IMPLS
+        # the forward with BatchNorms folded (as GraspDetector runs it), and split over the host devices
+        impls = IMPLS | {"jax-folded"} | ({"jax-mesh"} if row["jax_mesh_devices"] > 1 else set())
+        assert row["jax_mesh_devices"] == (min(2, len(os.sched_getaffinity(0))) if row["batch"] == 2 else 1)
+        assert set(row["stats"]) == impls and all(STATS <= set(v) for v in row["stats"].values())
+        assert set(row["images_per_s"]) == impls
         assert row["compile_s"] > 0 and row["flops_per_image"] > 1e6
-        assert row["ratio_jax_over_best_torch"] > 0 and 0 < row["jax_fraction_of_matmul"]
+        assert row["ratio_jax_over_best_torch"] > 0 and row["ratio_jax_folded_over_best_torch"] > 0
+        assert 0 < row["jax_fraction_of_matmul"]
         assert row["max_abs_diff_jax_torch"] < 1e-3  # the same weights in both libraries
+        assert row["max_abs_diff_jax_folded_torch"] < 1e-3
     dec = r["decode"]
     assert {"host (scipy)", "device float64", "device float32"} <= set(dec["per_image"])
     assert dec["device_float64_matches_host"] is True

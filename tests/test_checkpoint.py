@@ -31,6 +31,19 @@ def test_keeps_best_k_and_latest(tmp_path):
         assert store.best_step() == 1
         assert store.latest_step() == 4
         assert sorted(store.steps()) == [1, 3, 4]  # best two (0.9, 0.8) and the latest
+        assert store.resolve("best") == 1 and store.resolve(None) == store.resolve("latest") == 4
+
+
+def test_best_falls_back_to_latest_without_metrics(tmp_path):
+    """An import (train.import_torch) records no validation accuracy: 'best' then means its latest step, the
+    one rule of CheckpointStore.resolve that export, transfer and evaluation share."""
+    with CheckpointStore(tmp_path / "run") as store:
+        for step in (3, 5):
+            store.save(step, variables=_variables(step), network=NETWORK)
+            store.wait()
+        assert store.best_step() is None and store.resolve("best") == 5
+        with pytest.raises(CheckpointError, match="no step 4; saved steps are"):
+            store.resolve(4)
 
 
 def test_restore_into_explicit_target_round_trips(tmp_path):

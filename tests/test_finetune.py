@@ -151,7 +151,7 @@ def test_finetune_defaults_and_network_from_the_init_checkpoint(pretrained):
 
     config = finetune.parse_config(["--init", str(pretrained)])
     assert (config.dataset, config.synthetic_multi, config.synthetic_count, config.split) == ("synthetic", True, 60, 0.7)
-    assert (config.freeze, config.reinit, config.ckpt_name) == (("backbone",), ("head",), "multi.ckpt")
+    assert (config.freeze, config.reinit, config.ckpt_name) == (("early",), ("head",), "multi.ckpt")
     assert (config.network, config.head) == ("squeezenet", "regression")  # the checkpoint's, not the default
     explicit = finetune.parse_config(["--init", str(pretrained), "--network", "cbam-aspp-squeezenet",
                                       "--freeze", "none", "--reinit", "head", ".*/bn"])

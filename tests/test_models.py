@@ -293,3 +293,27 @@ def test_random_and_abstract_variables_have_the_init_structure():
         jax.tree_util.tree_map(lambda a: a.shape, expected)
     var = np.asarray(variables["batch_stats"]["stem"]["bn"]["var"])
     assert var.min() >= 0.5 and var.max() <= 1.5 and var.std() > 0
+
+
+@pytest.mark.parametrize("name, options", [("squeezenet", {}), ("cbam-aspp-squeezenet", {"head": "classification",
+                                                                                          "head_features": 32}),
+                                           ("cbam-aspp-squeezenet", {"aspp_placement": "fire9", "in_channels": 4})])
+def test_folded_batchnorm_gives_the_same_maps_without_batchnorms(name, options):
+    from jaxgrasp.models.fold import fold_batchnorm
+
+    model = models.build(name, **options)
+    variables = models.random_variables(model, 3)  # non-trivial running statistics, scales and biases
+    folded_model, folded = fold_batchnorm(model, variables)
+    assert set(folded) == {"params"}
+    paths = ["/".join(k.key for k in path) for path, _ in jax.tree_util.tree_leaves_with_path(folded)]
+    assert not any("/bn/" in p for p in paths) and "params/fire2/squeeze/conv/bias" in paths
+    x = jax.random.normal(jax.random.key(0), (2, 48, 48, model.in_channels))
+    want = model.apply(variables, x, train=False)
+    got = folded_model.apply(folded, x, train=False)
+    for key in want:
+        scale = float(jnp.max(jnp.abs(want[key]))) or 1.0
+        np.testing.assert_allclose(got[key], want[key], atol=1e-4 * scale, rtol=0, err_msg=key)
+    with pytest.raises(ValueError, match="inference only"):
+        folded_model.apply(folded, x, train=True)
+    with pytest.raises(ValueError, match="already folded"):
+        fold_batchnorm(folded_model, folded)

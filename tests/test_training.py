@@ -68,6 +68,19 @@ def test_same_seed_same_parameters(synthetic_root, tmp_path, full_run):
         np.testing.assert_array_equal(x, y)
 
 
+def test_a_fresh_run_sets_an_earlier_one_aside(synthetic_root, tmp_path):
+    config = _config(synthetic_root, tmp_path, epochs=1, batches_per_epoch=2, lr_schedule="constant")
+    loop.fit(config, say=_quiet)
+    messages = []
+    loop.fit(dataclasses.replace(config, seed=2), say=messages.append)
+    (old_ckpt,) = tmp_path.glob("out/*.ckpt.old-*")
+    (old_logs,) = tmp_path.glob("out/*.logs.old-*")
+    assert any("held an earlier run" in m and str(old_ckpt) in m for m in messages)
+    assert CheckpointStore(old_ckpt, read_only=True).read_json("config")["seed"] == 1
+    assert CheckpointStore(config.ckpt_dir, read_only=True).read_json("config")["seed"] == 2
+    assert len((old_logs / "metrics.jsonl").read_text().splitlines()) == 1
+
+
 def test_interrupted_then_resumed_equals_uninterrupted(synthetic_root, tmp_path, full_run):
     def interrupt_after_first_epoch(message):
         if message.startswith("epoch 1/"):

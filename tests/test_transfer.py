@@ -39,6 +39,8 @@ def test_presets_select_the_right_modules_on_all_three_networks(name):
     class_vars = models.abstract_variables(models.build(name, head="classification"))
     assert "angle_output" in _tops(transfer.select(class_vars, "head"))
     assert any(p.startswith("batch_stats/fire2/") for p in backbone)
+    early = transfer.select(variables, "early")  # the backbone without its top: fire8, fire9, cbam2
+    assert _tops(early) == BACKBONE - {"fire8", "fire9"} | cbam - {"cbam2"} and set(early) < set(backbone)
 
 
 def test_patterns_match_whole_path_parts_and_may_name_a_collection():

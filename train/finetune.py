@@ -2,8 +2,12 @@
 
 With no other argument it fine-tunes the --init checkpoint's network on the default small multi-object set
 (60 synthetic scenes of 3-6 objects, split 7:3 image-wise as in the paper, the split saved in the logs) with
-the backbone (stem, fires, CBAMs) frozen, BatchNorms included, and the head (conv10, ASPP, output convs)
-re-initialised, then writes:
+the backbone frozen up to fire7 (preset 'early': stem, cbam1, fire2-fire7, BatchNorms included), its top
+(fire8, fire9, cbam2) fine-tuned from the checkpoint and the head (conv10, ASPP, output convs)
+re-initialised. The paper freezes the whole backbone (--freeze backbone); letting its top adapt to scenes of
+several objects costs about a quarter more time per step and gained object top-1 over both that and
+training from scratch at the same budget, on each of 3 seeds over scratch (benchmarks/README.md). It then
+writes:
 
   <outdir>/multi.ckpt                      orbax checkpoints (`checkpoints/` by default)
   <outdir>/multi.logs/metrics.jsonl        per epoch: losses, single-grasp and per-object accuracies
@@ -11,15 +15,16 @@ re-initialised, then writes:
   <outdir>/multi.logs/predictions.png      predicted grasps on test scenes (the paper's Figure 11)
   <outdir>/multi.logs/split.json           the 7:3 split
 
-and prints the metrics of the best checkpoint (see jaxgrasp.training.evaluate for their definitions).
-With a 0.7 split there is no third part: the 'val' split is the paper's test split, and the checkpoint kept
-as best is chosen on it (by single-grasp top-1 accuracy), so its figures are optimistic for that choice.
+and prints the metrics of the final checkpoint (see jaxgrasp.training.evaluate for their definitions).
+With a 0.7 split there is no third part: the 'val' split is the paper's test split. The per-epoch figures
+in metrics.jsonl are measured on it too, so choosing the best epoch by them would be choosing on the test
+set; the command reports the last epoch instead (the checkpoints kept as "best" are still there).
 
 --init takes a checkpoint directory from train.pretrain or train.import_torch (the authors' SqueezeNet);
 --init none trains from scratch (nothing frozen or re-initialised). The network and head are the --init checkpoint's unless --network /
 --head are given; with another network, the leaves both nets share are loaded and the rest (e.g. CBAM and
 ASPP when starting from the authors' SqueezeNet) is initialised afresh and reported. --freeze, --reinit:
-presets backbone|head|none|all or regular expressions over parameter paths (jaxgrasp.transfer);
+presets backbone|early|head|none|all or regular expressions over parameter paths (jaxgrasp.transfer);
 --unfreeze-after N trains the frozen part too from epoch N + 1.
 """
 
@@ -35,10 +40,10 @@ FINETUNE_DEFAULTS = dict(
     init="checkpoints/cornell.ckpt", dataset="synthetic", synthetic_multi=True, synthetic_count=60, split=0.7,
     ckpt_name="multi.ckpt", freeze=None, reinit=None, network=None, head=None, top_k=10,
 )
-TRANSFER = {"freeze": ("backbone",), "reinit": ("head",)}  # with --init; from scratch everything trains
+TRANSFER = {"freeze": ("early",), "reinit": ("head",)}  # with --init; from scratch everything trains
 NOTES = {"network": "the --init checkpoint's network (cbam-aspp-squeezenet with --init none)",
          "head": "the --init checkpoint's head (classification with --init none)",
-         "freeze": "backbone with --init, none with --init none (training from scratch)",
+         "freeze": "early (the backbone up to fire7) with --init, none with --init none (from scratch)",
          "reinit": "head with --init"}
 
 
@@ -73,14 +78,14 @@ def main(argv=None):
 
     result = fit(config)
     figure = result.log_dir / "predictions.png"
-    metrics = evaluate_checkpoint(result.ckpt_dir, step="best", split="val", figure=figure, figure_samples=6,
+    metrics = evaluate_checkpoint(result.ckpt_dir, step="latest", split="val", figure=figure, figure_samples=6,
                                   split_file=str(result.log_dir / "split.json"), progress=False)
-    (result.log_dir / "best_metrics.json").write_text(json.dumps(metrics, indent=1))
+    (result.log_dir / "final_metrics.json").write_text(json.dumps(metrics, indent=1))
     print(f"done in {result.seconds / 60:.1f} min, {result.train_images_per_s:.1f} training images/s")
-    print(f"best checkpoint (step {result.best_step}, chosen on the val = test split): "
+    print(f"final checkpoint (step {int(result.state.step)}, epoch {config.epochs}) on the test split: "
           + summary_line(metrics, config.top_k))
     print(f"checkpoint: {result.ckpt_dir}\ncurves: {result.curves}\npredictions: {metrics['figure']}\n"
-          f"metrics: {result.log_dir / 'metrics.jsonl'}, {result.log_dir / 'best_metrics.json'}")
+          f"metrics: {result.log_dir / 'metrics.jsonl'}, {result.log_dir / 'final_metrics.json'}")
     return result, metrics
 
 

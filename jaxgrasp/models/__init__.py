@@ -7,6 +7,7 @@
     spec = jaxgrasp.models.describe(model)                 # {'name', 'options'}: build(**spec) rebuilds it
 """
 
+from jaxgrasp.models.fold import fold_batchnorm
 from jaxgrasp.models.layers import ASPP, CBAM, ConvBN, Fire, nearest_indices, upsample_nearest
 from jaxgrasp.models.params import ParamRow, ParamTable, count_params, module_calls, param_table
 from jaxgrasp.models.registry import (NETWORKS, abstract_variables, build, build_from_spec, describe,
@@ -15,6 +16,7 @@ from jaxgrasp.models.squeezenet import CONV10_FEATURES, NUM_ANGLE_CLASSES, Grasp
 
 __all__ = [
     "ASPP", "CBAM", "CONV10_FEATURES", "ConvBN", "Fire", "GraspSqueezeNet", "NETWORKS", "NUM_ANGLE_CLASSES", "ParamRow", "ParamTable",
-    "abstract_variables", "build", "build_from_spec", "count_params", "describe", "init_variables", "module_calls",
+    "abstract_variables", "build", "build_from_spec", "count_params", "describe", "fold_batchnorm", "init_variables",
+    "module_calls",
     "nearest_indices", "output_names", "param_table", "random_variables", "upsample_nearest",
 ]

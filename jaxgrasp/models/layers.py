@@ -64,7 +64,10 @@ def conv(features: int, kernel: int, *, use_bias: bool = True, dilation: int = 1
 
 
 class ConvBN(nn.Module):
-    """conv -> BatchNorm -> ReLU; children ``conv`` and ``bn`` mirror torch ``Sequential(conv, bn, relu)``."""
+    """conv -> BatchNorm -> ReLU; children ``conv`` and ``bn`` mirror torch ``Sequential(conv, bn, relu)``.
+
+    ``fold_bn``: no BatchNorm, the conv always has a bias: the inference form whose variables
+    ``jaxgrasp.models.fold.fold_batchnorm`` computes (one pass less over every activation)."""
 
     features: int
     kernel: int = 1
@@ -72,11 +75,16 @@ class ConvBN(nn.Module):
     dilation: int = 1
     relu: bool = True
     frozen_bn: tuple[str, ...] = ()  # module-path patterns of frozen BatchNorms (module docstring)
+    fold_bn: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
-        x = conv(self.features, self.kernel, use_bias=self.use_bias, dilation=self.dilation, name="conv")(x)
-        x = batch_norm(train and not bn_is_frozen(self, self.frozen_bn))(x)
+        if self.fold_bn and train:
+            raise ValueError("a network with folded BatchNorms is for inference only (train=False)")
+        x = conv(self.features, self.kernel, use_bias=self.use_bias or self.fold_bn, dilation=self.dilation,
+                 name="conv")(x)
+        if not self.fold_bn:
+            x = batch_norm(train and not bn_is_frozen(self, self.frozen_bn))(x)
         return nn.relu(x) if self.relu else x
 
 
@@ -87,15 +95,16 @@ class Fire(nn.Module):
     features: int
     squeeze: int
     frozen_bn: tuple[str, ...] = ()
+    fold_bn: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
         if self.features % 2:
             raise ValueError(f"Fire features must be even (two expands of half each), got {self.features}")
-        fz = self.frozen_bn
-        s = ConvBN(self.squeeze, 1, frozen_bn=fz, name="squeeze")(x, train)
-        e1 = ConvBN(self.features // 2, 1, frozen_bn=fz, name="expand_1x1")(s, train)
-        e3 = ConvBN(self.features // 2, 3, frozen_bn=fz, name="expand_3x3")(s, train)
+        unit = functools.partial(ConvBN, frozen_bn=self.frozen_bn, fold_bn=self.fold_bn)
+        s = unit(self.squeeze, 1, name="squeeze")(x, train)
+        e1 = unit(self.features // 2, 1, name="expand_1x1")(s, train)
+        e3 = unit(self.features // 2, 3, name="expand_3x3")(s, train)
         return jnp.concatenate([e1, e3], axis=-1)
 
 
@@ -162,19 +171,17 @@ class ASPP(nn.Module):
     channels: int
     rates: Sequence[int] = (6, 12, 18)
     frozen_bn: tuple[str, ...] = ()
+    fold_bn: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool = False) -> jax.Array:
-        fz = self.frozen_bn
-        outs = [ConvBN(self.channels, 1, use_bias=False, frozen_bn=fz, name="branch_1x1")(x, train)]
+        unit = functools.partial(ConvBN, use_bias=False, frozen_bn=self.frozen_bn, fold_bn=self.fold_bn)
+        outs = [unit(self.channels, 1, name="branch_1x1")(x, train)]
         for i, rate in enumerate(self.rates):
-            outs.append(ConvBN(self.channels, 3, use_bias=False, dilation=int(rate), frozen_bn=fz,
-                               name=f"atrous_{i}")(x, train))
-        pooled = ConvBN(self.channels, 1, use_bias=False, frozen_bn=fz, name="pooling")(
-            jnp.mean(x, axis=(1, 2), keepdims=True), train)
+            outs.append(unit(self.channels, 3, dilation=int(rate), name=f"atrous_{i}")(x, train))
+        pooled = unit(self.channels, 1, name="pooling")(jnp.mean(x, axis=(1, 2), keepdims=True), train)
         outs.append(jnp.broadcast_to(pooled, x.shape[:3] + (self.channels,)))
-        return ConvBN(self.features, 1, use_bias=False, relu=False, frozen_bn=fz, name="project")(
-            jnp.concatenate(outs, axis=-1), train)
+        return unit(self.features, 1, relu=False, name="project")(jnp.concatenate(outs, axis=-1), train)
 
 
 def nearest_indices(in_size: int, out_size: int) -> np.ndarray:

@@ -50,6 +50,9 @@ class GraspSqueezeNet(nn.Module):
     run on their running statistics and leave them unchanged even with ``train=True``. It is a training
     setting, not part of the architecture: ``describe`` leaves it out, parameters and the torch mirror do
     not depend on it, and ``model.clone(frozen_bn=...)`` sets it on a built network.
+
+    ``fold_bn`` is the inference form without BatchNorms (``jaxgrasp.models.fold``): also left out of
+    ``describe``, since checkpoints always hold the unfolded variables.
     """
 
     in_channels: int = 1
@@ -62,6 +65,7 @@ class GraspSqueezeNet(nn.Module):
     aspp_channels: int | None = None
     head_features: int = CONV10_FEATURES
     frozen_bn: tuple[str, ...] = ()
+    fold_bn: bool = False
 
     def _check(self, x: jax.Array) -> None:
         if self.head not in HEADS:
@@ -80,13 +84,13 @@ class GraspSqueezeNet(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array, train: bool = False) -> dict[str, jax.Array]:
         self._check(x)
-        fz = tuple(self.frozen_bn)
-        h = ConvBN(48, 3, frozen_bn=fz, name="stem")(x, train)
+        fz, fold = tuple(self.frozen_bn), self.fold_bn
+        h = ConvBN(48, 3, frozen_bn=fz, fold_bn=fold, name="stem")(x, train)
         if self.cbam:
             h = CBAM(self.cbam_reduction, name="cbam1")(h)
         h = max_pool_2x2(h)
         for name, features, squeeze, residual in FIRES:
-            out = Fire(features, squeeze, frozen_bn=fz, name=name)(h, train)
+            out = Fire(features, squeeze, frozen_bn=fz, fold_bn=fold, name=name)(h, train)
             h = out + h if residual else out
             if name in POOL_AFTER:
                 h = max_pool_2x2(h)
@@ -94,12 +98,13 @@ class GraspSqueezeNet(nn.Module):
             h = CBAM(self.cbam_reduction, name="cbam2")(h)
         features = self.head_features
         channels = self.aspp_channels or default_aspp_channels(self.aspp_placement, features)
+        aspp = ASPP(features, channels, tuple(self.aspp_rates), frozen_bn=fz, fold_bn=fold, name="aspp")
         if self.aspp and self.aspp_placement == "fire9":
-            h = ASPP(features, channels, tuple(self.aspp_rates), frozen_bn=fz, name="aspp")(h, train)
+            h = aspp(h, train)
         else:
             h = nn.Conv(features, (1, 1), name="conv10")(h)
             if self.aspp:
-                h = ASPP(features, channels, tuple(self.aspp_rates), frozen_bn=fz, name="aspp")(h, train)
+                h = aspp(h, train)
         # The 1x1 heads run before the upsample: a pointwise map commutes with nearest upsampling, so the
         # maps are the authors' (heads after the upsample) at 1/64 of the head cost.
         quality = nn.Conv(1, (1, 1), name="pos_output")(h)

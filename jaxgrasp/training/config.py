@@ -68,7 +68,7 @@ class TrainConfig:
     top_k: int = _f(5, "k of the top-k accuracy: grasps decoded per image (also for the per-object metrics)")
     seed: int = _f(0, "seed for initialisation, split and augmentation")
     num_devices: int | None = _f(None, "devices in the data-parallel mesh (default: all)")
-    # transfer (jaxgrasp.transfer: presets backbone, head, none, all, or regular expressions over parameter
+    # transfer (jaxgrasp.transfer: presets backbone, early, head, none, all, or regular expressions over parameter
     # paths inside their collection, such as fire2/squeeze/conv/kernel; 'fire2' selects all of fire2)
     init: str | None = _f(None, "checkpoint directory to start from (from train.pretrain or train.import_torch; "
                                 "its best step, else its latest); none: a fresh init")

@@ -111,6 +111,8 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
         raise ValueError(f"--batch-size {config.batch_size} does not split over {n_dev} devices")
 
     resuming = config.resume and _latest_step(config.ckpt_dir) is not None
+    if not resuming:
+        _set_aside_previous_run(config, say)
     model = build_model(config, transfer.read_network(config.init) if config.init else None)
     spec = models.describe(model)
     variables = models.init_variables(model, jax.random.key(config.seed), (config.input_size, config.input_size))
@@ -235,6 +237,20 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
 def _lr_at(config: TrainConfig, total_steps: int, step: int) -> float:
     lr = _schedule(config, total_steps)
     return lr(step) if callable(lr) else lr
+
+
+def _set_aside_previous_run(config: TrainConfig, say) -> None:
+    """A fresh run into a directory that holds an earlier one renames that one's checkpoints and logs to
+    '<name>.old-<time>' first: mixing steps of two runs in one directory breaks the later saves (orbax refuses
+    a step that exists) and the best-step choice, and deleting finished work is not ours to do."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for path in (config.ckpt_dir, config.log_dir):
+        if path.exists() and any(path.iterdir()):
+            aside, n = path.with_name(f"{path.name}.old-{stamp}"), 1
+            while aside.exists():  # two runs in one second
+                aside, n = path.with_name(f"{path.name}.old-{stamp}-{n}"), n + 1
+            path.rename(aside)
+            say(f"{path} held an earlier run: moved it to {aside} (--resume continues a run instead)")
 
 
 def _latest_step(ckpt_dir: pathlib.Path) -> int | None:
