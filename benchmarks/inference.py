@@ -82,9 +82,7 @@ class Bench:
         import torch
 
         from jaxgrasp import models
-        from jaxgrasp.models.fold import fold_batchnorm
 
-        self.fold_batchnorm = fold_batchnorm
         self.jax, self.np, self.torch, self.models = jax, np, torch, models
         self._nets: dict = {}
         self._folded: dict = {}
@@ -104,7 +102,7 @@ class Bench:
             net.eval()
             net_cl = copy.deepcopy(net).to(memory_format=self.torch.channels_last).eval()
             self._nets[name] = (model, variables, {"nchw": net, "channels_last": net_cl})
-            self._folded[name] = self.jax.device_put(self.fold_batchnorm(model, variables)[1])
+            self._folded[name] = self.jax.device_put(self.models.fold_batchnorm(model, variables)[1])
         return self._nets[name]
 
     def variables(self, name: str, folded: bool = False):
@@ -140,8 +138,8 @@ class Bench:
         return x, self.jax.device_put(x), {"nchw": xt, "channels_last": cl}
 
     def mesh_forward(self, name: str, shape):
-        """(compiled forward, its input) with the batch split over the host devices (`make_mesh`, as `fit`
-        splits a training batch), or None when the batch does not split over more than one."""
+        """(compiled forward, its variables, its input, device count) with the batch split over the host
+        devices (`make_mesh`, as `fit` splits a training batch), or None when it splits over one only."""
         from jaxgrasp.training.state import make_mesh
         from jaxgrasp.training.step import put_batch, put_replicated
 
@@ -221,6 +219,7 @@ def forward_section(bench: Bench, s: Settings, peak: float) -> list[dict]:
         for batch in s.batches:
             shape = (batch, s.size, s.size, 1)
             _, compile_s, flops = bench.forward(name, shape)
+            meshed = bench.mesh_forward(name, shape)
             times = interleaved(bench.timers(name, shape), s.repeats, s.warmup)
             st = {k: stats_ms(v) for k, v in times.items()}
             best_torch = min((k for k in st if k.startswith("torch")), key=lambda k: st[k]["median_ms"])
@@ -231,7 +230,7 @@ def forward_section(bench: Bench, s: Settings, peak: float) -> list[dict]:
                    "best_torch": best_torch,
                    "ratio_jax_over_best_torch": st["jax"]["median_ms"] / st[best_torch]["median_ms"],
                    "ratio_jax_folded_over_best_torch": st["jax-folded"]["median_ms"] / st[best_torch]["median_ms"],
-                   "jax_mesh_devices": (bench.mesh_forward(name, shape) or (None,) * 3 + (1,))[3],
+                   "jax_mesh_devices": meshed[3] if meshed else 1,
                    **({"ratio_jax_mesh_over_best_torch": st["jax-mesh"]["median_ms"] / st[best_torch]["median_ms"]}
                       if "jax-mesh" in st else {}),
                    "jax_flops_per_s": flops / jax_s, "jax_fraction_of_matmul": flops / jax_s / peak,

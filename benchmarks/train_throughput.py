@@ -154,9 +154,9 @@ def measure_config(s: Settings, size: int, batch: int) -> dict:
 
 
 def train_section(s: Settings, child_args: list[str]) -> list[dict]:
-    """Each (size, batch) in a child process of its own: memory freed by one library stays in glibc's
-    arenas (more so with the mallopt tuning), so one process for all of them ran out of 24 GiB at batch 32,
-    300 px. A child that fails (killed for memory, say) becomes a row with the error; the run goes on."""
+    """Each (size, batch) in a child process of its own, so that a row that runs out of memory (300 px at
+    batch 32 needs more than 24 GiB: XLA alone asks for 9.6 GiB of temporaries) becomes a row with the error
+    and the run goes on, and each row starts with the memory of the ones before it given back."""
     import subprocess
     import tempfile
 
