@@ -14,7 +14,7 @@ Measures images per second of
   the script starts XLA with one host device per core (`jaxgrasp.runtime.configure_cpu`): 'jax' splits the
   batch over them (the data-parallel mesh of `fit`), 'jax-1-device' runs the same step on one of them;
 - the grain pipeline (`jaxgrasp.data.pipeline.make_loader` over the default synthetic data set, training
-  augmentation, as `training.data.dataset_and_split` / `pipeline_config` set it up) with 0, 1 and 2 worker
+  augmentation, as `training.data.dataset_and_split` / `PipelineConfig.from_train` set it up) with 0, 1 and 2 worker
   processes, so that one sees whether data or compute bounds training.
 
 Writes JSON (default benchmarks/results/train_throughput.json). Grain workers are spawned processes: this
@@ -184,7 +184,8 @@ def pipeline_section(s: Settings) -> list[dict]:
     starting the workers, is timed apart)."""
     from jaxgrasp.data.pipeline import make_loader
     from jaxgrasp.training.config import TrainConfig
-    from jaxgrasp.training.data import dataset_and_split, pipeline_config
+    from jaxgrasp.data.config import PipelineConfig
+    from jaxgrasp.training.data import dataset_and_split
 
     rows = []
     for size in s.pipeline_sizes:
@@ -192,7 +193,7 @@ def pipeline_section(s: Settings) -> list[dict]:
             config = TrainConfig(synthetic_count=s.synthetic_count, input_size=size, batch_size=s.pipeline_batch,
                                  num_workers=workers, progress=False)
             reader, split = dataset_and_split(config, say=lambda m: print(f"  {m}"))
-            loader = make_loader(reader, split.indices(reader, "train"), pipeline_config(config), train=True)
+            loader = make_loader(reader, split.indices(reader, "train"), PipelineConfig.from_train(config), train=True)
             start = time.perf_counter()
             it = iter(loader)
             try:

@@ -14,6 +14,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from jaxgrasp.data.config import CHANNELS, input_channels
 from jaxgrasp.data.depth import depth_holes, inpaint_depth
 from jaxgrasp.data.transforms import (
     crop_centre,
@@ -25,7 +26,6 @@ from jaxgrasp.data.transforms import (
 from jaxgrasp.decode import decode_distance as peak_spacing
 from jaxgrasp.grasp import Grasp
 
-CHANNELS = ("depth", "rgb")
 NORMALISATION = "ggcnn"  # depth minus its mean clipped to [-1, 1]; rgb / 255 minus its mean (input_image)
 MAX_MEDIAN_DEPTH_M = 20.0  # a median beyond this is not a table-top scene in metres: millimetres, most likely
 
@@ -64,7 +64,7 @@ class InputSpec:
 
     @property
     def in_channels(self) -> int:
-        return int("depth" in self.channels) + 3 * int("rgb" in self.channels)
+        return input_channels("depth" in self.channels, "rgb" in self.channels)
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)

@@ -326,6 +326,8 @@ def class_to_angle(c):
 # ---------------------------------------------------------------------------------- training targets
 
 _SHIFT = 8  # fixed-point bits for cv2.fillPoly: sub-pixel corner positions
+# The maps `render_grasp_maps` returns, which are the training targets the losses read by these keys.
+MAP_KEYS = ("quality", "cos", "sin", "width", "angle_class")
 
 
 def render_grasp_maps(rectangles, shape, width_scale: float = WIDTH_SCALE) -> dict[str, np.ndarray]:

@@ -7,7 +7,8 @@ import logging
 import numpy as np
 import pytest
 
-from jaxgrasp.data.pipeline import MAX_ATTEMPTS, PipelineConfig, TooManyBadSamplesError, make_loader
+from jaxgrasp.data.config import PipelineConfig
+from jaxgrasp.data.pipeline import MAX_ATTEMPTS, TooManyBadSamplesError, make_loader
 from jaxgrasp.data.sample import DataError, GraspSample
 from jaxgrasp.data.transforms import transform_sample
 from jaxgrasp.grasp import Grasp

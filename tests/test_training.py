@@ -146,9 +146,9 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
     import jax, numpy as np
     from jaxgrasp import models
     from jaxgrasp.data import open_dataset
+    from jaxgrasp.data.config import PipelineConfig
     from jaxgrasp.data.pipeline import make_loader
     from jaxgrasp.training.config import TrainConfig
-    from jaxgrasp.training.loop import pipeline_config
     from jaxgrasp.training.state import create_state, make_mesh
     from jaxgrasp.training.step import make_train_step, put_batch, put_replicated
 
@@ -159,7 +159,7 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
     config = TrainConfig(dataset="cornell", dataset_path=sys.argv[1], input_size=64, crop_size=200, batch_size=8,
                          network="cbam-aspp-squeezenet", rotate="random")  # BN everywhere, ASPP's pool too
     reader = open_dataset("cornell", sys.argv[1], use_rgb=False)
-    batch = next(iter(make_loader(reader, None, pipeline_config(config), train=True)))
+    batch = next(iter(make_loader(reader, None, PipelineConfig.from_train(config), train=True)))
     model = models.build(config.network)
     variables = jax.device_get(models.init_variables(model, jax.random.key(0), (64, 64)))  # host copy: steps donate
     # SGD, not Adam: conv biases before BatchNorm have a true gradient of zero, and Adam scales the float

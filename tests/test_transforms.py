@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxgrasp.data.depth import normalise_depth
-from jaxgrasp.data.pipeline import PipelineConfig
+from jaxgrasp.data.config import PipelineConfig
 from jaxgrasp.data.sample import GraspSample
 from jaxgrasp.data.transforms import (crop_centre, draw_augmentation, empty_record, region_to_output, rotation,
                                       sample_matrix, transform_sample, warp_image, warp_points)

@@ -1,9 +1,10 @@
 """The grain input pipeline: reader -> per-sample transform -> fixed-shape batches, for training and evaluation.
 
-This module owns `PipelineConfig`, `make_loader` and the handling of samples that fail to load. The per-sample
-work (geometry, normalisation, target maps) is `jaxgrasp.data.transforms`; readers are any random-access
-`__len__`/`__getitem__ -> GraspSample` object that pickles (grain's workers are spawned processes, so the
-entry point needs an `if __name__ == "__main__":` guard).
+This module owns `make_loader` and the handling of samples that fail to load. What the batches contain is
+decided by `jaxgrasp.data.config.PipelineConfig`, the per-sample work (geometry, normalisation, target maps) by
+`jaxgrasp.data.transforms`; readers are any random-access `__len__`/`__getitem__ -> GraspSample` object that
+pickles (grain's workers are spawned processes, so the entry point needs an `if __name__ == "__main__":`
+guard).
 
 Determinism. The pipeline is a `grain.MapDataset` of positions into the split's `indices`: shuffled per
 epoch with a seed, repeated, mapped by a `RandomMap` whose generator grain derives from (seed, record index),
@@ -24,7 +25,6 @@ works the same with and without worker processes because it happens where the ba
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 from typing import Any, Iterator, Sequence
@@ -32,7 +32,8 @@ from typing import Any, Iterator, Sequence
 import grain
 import numpy as np
 
-from jaxgrasp.data.transforms import CROP_POLICIES, ROTATE_MODES, empty_record, transform_sample
+from jaxgrasp.data.config import PipelineConfig
+from jaxgrasp.data.transforms import empty_record, transform_sample
 
 logger = logging.getLogger(__name__)
 
@@ -43,71 +44,6 @@ _BOOKKEEPING = ("failed_index", "failed_message")
 
 class TooManyBadSamplesError(RuntimeError):
     """More samples failed to load than the configuration tolerates; the message lists them."""
-
-
-@dataclasses.dataclass(frozen=True)
-class PipelineConfig:
-    """Everything that decides what the batches contain. `make_loader(..., train=False)` turns off the
-    augmentation, the shuffle and the repetition of the same config (one code path for both)."""
-
-    input_size: int = 300  # side of the network input, pixels
-    crop_size: int | None = None  # side of the square cut from the frame, resized to input_size (None: same)
-    use_depth: bool = True  # depth channel (first)
-    use_rgb: bool = False  # three RGB channels (after depth)
-    crop: str = "centre"  # 'centre' or 'label-centre' (GG-CNN's; places the crop using the labels)
-    rotate: str = "90"  # training rotation: 'none', 'random' (uniform +-max_rotation_deg) or '90' (GG-CNN)
-    max_rotation_deg: float = 180.0
-    zoom_range: tuple[float, float] = (0.5, 1.0)  # GG-CNN zoom: keep zoom * crop_size, resize up
-    flip: bool = False  # random horizontal and vertical flips (each with probability 1/2)
-    contrast: float = 0.0  # RGB contrast factor uniform in [1 - contrast, 1 + contrast]
-    noise_std: float = 0.0  # Gaussian noise added to the normalised input
-    saturation: float = 0.0  # RGB saturation factor uniform in [1 - saturation, 1 + saturation]
-    colour: float = 0.0  # per-channel RGB gain uniform in [1 - colour, 1 + colour] (white balance)
-    max_rectangles: int = 100  # K: ground-truth rectangles kept per image (padded to K)
-    seed: int = 0
-    batch_size: int = 8
-    num_workers: int = 0  # grain worker processes; 0 loads in the main process
-    shuffle: bool = True
-    num_epochs: int | None = None  # None: repeat forever
-    drop_remainder: bool = True  # drop a last partial batch (training default)
-    pad_remainder: bool = False  # instead fill it with rows of zeros marked valid=False (fixed shapes)
-    max_bad_fraction: float = 0.1  # stop when more than this fraction of the split fails to load
-    read_threads: int = 1  # threads per process reading batches ahead (0: none)
-    prefetch_batches: int = 2  # batches buffered per process
-
-    def __post_init__(self):
-        if self.input_size < 1 or (self.crop_size is not None and self.crop_size < 1):
-            raise ValueError(f"input_size/crop_size must be positive, got {self.input_size}/{self.crop_size}")
-        if not (self.use_depth or self.use_rgb):
-            raise ValueError("use_depth and use_rgb are both False: the network would get no input channel")
-        if self.crop not in CROP_POLICIES:
-            raise ValueError(f"crop={self.crop!r}: expected one of {CROP_POLICIES}")
-        if self.rotate not in ROTATE_MODES:
-            raise ValueError(f"rotate={self.rotate!r}: expected one of {ROTATE_MODES}")
-        for name in ("contrast", "saturation", "colour"):
-            if not 0.0 <= getattr(self, name) < 1.0:
-                raise ValueError(f"{name}={getattr(self, name)}: expected a jitter amplitude in [0, 1)")
-        lo, hi = self.zoom_range
-        if not 0 < lo <= hi:
-            raise ValueError(f"zoom_range={self.zoom_range}: expected 0 < low <= high")
-        if self.batch_size < 1 or self.max_rectangles < 1 or self.num_workers < 0:
-            raise ValueError("batch_size and max_rectangles must be >= 1 and num_workers >= 0, got "
-                             f"{self.batch_size}, {self.max_rectangles}, {self.num_workers}")
-        if self.num_epochs is not None and self.num_epochs < 1:
-            raise ValueError(f"num_epochs must be >= 1 or None (forever), got {self.num_epochs}")
-        if not 0 <= self.max_bad_fraction <= 1:
-            raise ValueError(f"max_bad_fraction must be in [0, 1], got {self.max_bad_fraction}")
-        if not 0 <= self.seed < 2**32:
-            raise ValueError(f"seed must be in [0, 2**32), got {self.seed}")
-
-    @property
-    def in_channels(self) -> int:
-        return int(self.use_depth) + 3 * int(self.use_rgb)
-
-    def for_evaluation(self) -> PipelineConfig:
-        """Same input (size, crop, channels), no augmentation, one ordered pass keeping the last batch."""
-        return dataclasses.replace(self, rotate="none", zoom_range=(1.0, 1.0), flip=False, contrast=0.0,
-                                   noise_std=0.0, saturation=0.0, colour=0.0, shuffle=False, num_epochs=1, drop_remainder=False)
 
 
 # ------------------------------------------------------------------------------ the per-record map

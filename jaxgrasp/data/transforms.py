@@ -25,20 +25,13 @@ Conventions:
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
+from jaxgrasp.data.config import CROP_POLICIES, ROTATE_MODES, PipelineConfig, input_channels
 from jaxgrasp.data.depth import normalise_depth
-from jaxgrasp.grasp import render_grasp_maps
-
-if TYPE_CHECKING:  # only for annotations: pipeline imports this module
-    from jaxgrasp.data.pipeline import PipelineConfig
-
-CROP_POLICIES = ("centre", "label-centre")
-ROTATE_MODES = ("none", "random", "90")
-MAP_KEYS = ("quality", "cos", "sin", "width", "angle_class")
+from jaxgrasp.grasp import MAP_KEYS, render_grasp_maps
 
 
 # ------------------------------------------------------------------------------------ affine algebra
@@ -222,7 +215,7 @@ def input_image(depth: np.ndarray | None, rgb: np.ndarray | None, *, contrast: f
     heights). Gaussian noise of std `noise_std` (metres for depth, [0, 1] units for RGB) is added to every
     channel."""
     first = depth if depth is not None else rgb
-    channels = int(depth is not None) + 3 * int(rgb is not None)
+    channels = input_channels(depth is not None, rgb is not None)
     image = np.empty(first.shape[:2] + (channels,), np.float32)  # filled in place: no concatenate copies
     if depth is not None:
         image[..., 0] = normalise_depth(depth)
@@ -290,10 +283,8 @@ def pad_rectangles(rectangles: np.ndarray, object_ids, size: int, max_rectangles
 def empty_record(config: PipelineConfig) -> dict[str, np.ndarray]:
     """A record of zeros with the shapes and dtypes of `transform_sample`'s (for padding rows)."""
     s, k = config.input_size, config.max_rectangles
-    channels = int(config.use_depth) + 3 * int(config.use_rgb)
-    record = {key: np.zeros((s, s), np.float32) for key in MAP_KEYS if key != "angle_class"}
-    record["angle_class"] = np.zeros((s, s), np.int32)
-    record["image"] = np.zeros((s, s, channels), np.float32)
+    record = {key: np.zeros((s, s), np.int32 if key == "angle_class" else np.float32) for key in MAP_KEYS}
+    record["image"] = np.zeros((s, s, config.in_channels), np.float32)
     record.update(rectangles=np.zeros((k, 4, 2), np.float32), num_rectangles=np.int32(0),
                   object_ids=np.full(k, -1, np.int32))
     return record

@@ -10,10 +10,11 @@ import pathlib
 
 from jaxgrasp import models
 from jaxgrasp.checkpoint import load_network
+from jaxgrasp.data.config import PipelineConfig
 from jaxgrasp.data.pipeline import make_loader
 from jaxgrasp.figures import prediction_figure
 from jaxgrasp.training.config import TrainConfig
-from jaxgrasp.training.data import dataset_and_split, pipeline_config
+from jaxgrasp.training.data import dataset_and_split
 from jaxgrasp.training.evaluate import decode_distance, evaluate
 from jaxgrasp.training.state import make_mesh
 from jaxgrasp.training.step import make_eval_step, put_batch, put_replicated
@@ -45,7 +46,7 @@ def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", s
     indices = list(range(len(reader))) if new_data or split == "all" else data_split.indices(reader, split)
     model = models.build(network["name"], **network["options"])
     mesh = make_mesh(config.num_devices, batch_size=config.batch_size)
-    loader = make_loader(reader, indices, pipeline_config(config), train=False)
+    loader = make_loader(reader, indices, PipelineConfig.from_train(config), train=False)
     metrics, records = evaluate(make_eval_step(model, mesh, loss=config.loss_fn()), put_replicated(variables, mesh),
                                 loader, lambda b: put_batch(b, mesh), top_k=config.top_k,
                                 min_distance=decode_distance(config.input_size, config.crop_size),

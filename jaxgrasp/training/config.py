@@ -14,6 +14,8 @@ import pathlib
 import typing
 from dataclasses import dataclass, field
 
+from jaxgrasp.data.config import CROP_POLICIES, ROTATE_MODES, PipelineConfig, input_channels
+
 
 def _f(default, help: str, **kw):
     return field(default=default, metadata={"help": help, **kw})
@@ -38,7 +40,8 @@ class TrainConfig:
     use_rgb: bool = _f(False, "feed the RGB channels")
     input_size: int = _f(128, "side in pixels of the network input")
     crop_size: int = _f(300, "side of the square crop taken from the camera frame, resized to --input-size")
-    crop: str = _f("centre", "evaluation crop: centre (default) or label-centre (GG-CNN's; leaks label position)")
+    crop: str = _f("centre", f"evaluation crop: {' or '.join(CROP_POLICIES)} (label-centre is GG-CNN's; it leaks "
+                             "the label position)")
     split: float = _f(0.8, "fraction of samples for training; the rest is validation")
     split_kind: str | None = _f(None, "image-wise or object-wise split (image|object); object-wise keeps all "
                                       "crops of one cornell-crops source photograph in one split (image-wise "
@@ -47,7 +50,7 @@ class TrainConfig:
     ds_rotate: float = _f(0.0, "shift the start of the split by this fraction of the data set (GG-CNN's "
                                "--ds-rotate, for cross-validation folds)")
     split_file: str | None = _f(None, "JSON split to use (written by an earlier run); default: make one and save it")
-    rotate: str = _f("90", "training rotation augmentation: none, random or 90 (multiples of 90 degrees)")
+    rotate: str = _f("90", f"training rotation augmentation: {', '.join(ROTATE_MODES)} (90: multiples of 90 degrees)")
     max_rotation_deg: float = _f(180.0, "largest random rotation, degrees")
     zoom: float = _f(1.0, "smallest random zoom factor (1.0 disables zoom)")
     flip: bool = _f(True, "random horizontal and vertical flips")
@@ -98,7 +101,7 @@ class TrainConfig:
 
     @property
     def in_channels(self) -> int:
-        return int(self.use_depth) + 3 * int(self.use_rgb)
+        return input_channels(self.use_depth, self.use_rgb)
 
     @property
     def split_by(self) -> str:
@@ -122,8 +125,10 @@ class TrainConfig:
         return functools.partial(grasp_loss, kind=self.loss, grasp_weight=self.grasp_weight)
 
     def validate(self) -> "TrainConfig":
-        if self.in_channels == 0:
-            raise ValueError("--use-depth and --use-rgb are both off: the network needs an input channel")
+        try:
+            PipelineConfig.from_train(self)  # the data options: channels, crop, rotation, jitter, zoom, seed
+        except ValueError as exc:
+            raise ValueError(f"data flags: {exc}") from None
         if not 0.0 < self.split < 1.0:
             raise ValueError(f"--split must be in (0, 1), got {self.split}")
         if self.dataset != "synthetic" and not self.dataset_path:
@@ -138,8 +143,6 @@ class TrainConfig:
             raise ValueError(f"--grasp-weight must be > 0, got {self.grasp_weight}")
         if self.split_kind not in (None, "image", "object"):
             raise ValueError(f"--split-kind must be image or object, got {self.split_kind!r}")
-        if self.crop not in ("centre", "label-centre"):
-            raise ValueError(f"--crop must be centre or label-centre, got {self.crop!r}")
         if isinstance(self.freeze, str) or isinstance(self.reinit, str):
             raise ValueError("freeze and reinit are tuples of patterns, not one string")
         from jaxgrasp.transfer import expand_patterns  # checks presets and regular expressions

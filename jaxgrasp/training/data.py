@@ -1,12 +1,11 @@
-"""From a run's configuration to its data: the (cached) data set folder, the reader, the split and the
-pipeline configuration. Shared by training and evaluation so both see the same samples the same way."""
+"""From a run's configuration to its data: the (cached) data set folder, the reader and the split. Shared by
+training and evaluation so both see the same samples; both batch them with `config.pipeline()`."""
 
 from __future__ import annotations
 
 import pathlib
 
 from jaxgrasp.data import open_dataset
-from jaxgrasp.data.pipeline import PipelineConfig
 from jaxgrasp.data.splits import Split, make_split
 from jaxgrasp.training.config import TrainConfig
 
@@ -40,12 +39,3 @@ def dataset_and_split(config: TrainConfig, *, say=print):
                            seed=config.seed, dataset=fmt, rotate=config.ds_rotate)
     return reader, split
 
-
-def pipeline_config(config: TrainConfig, *, batch_size: int | None = None) -> PipelineConfig:
-    return PipelineConfig(
-        input_size=config.input_size, crop_size=config.crop_size, use_depth=config.use_depth,
-        use_rgb=config.use_rgb, crop=config.crop, rotate=config.rotate, max_rotation_deg=config.max_rotation_deg,
-        zoom_range=(min(config.zoom, 1.0), 1.0), flip=config.flip, contrast=config.contrast,
-        saturation=config.saturation, colour=config.colour, noise_std=config.noise_std, seed=config.seed,
-        batch_size=batch_size or config.batch_size, num_workers=config.num_workers,
-        max_bad_fraction=config.max_bad_fraction, pad_remainder=True)

@@ -27,9 +27,10 @@ import optax
 
 from jaxgrasp import models, transfer
 from jaxgrasp.checkpoint import CheckpointStore
+from jaxgrasp.data.config import PipelineConfig
 from jaxgrasp.data.pipeline import make_loader
 from jaxgrasp.training.config import TrainConfig
-from jaxgrasp.training.data import dataset_and_split, pipeline_config
+from jaxgrasp.training.data import dataset_and_split
 from jaxgrasp.training.evaluate import decode_distance, evaluate
 from jaxgrasp.training.logs import MetricsLog
 from jaxgrasp.training.state import TrainState, create_state, make_mesh
@@ -136,7 +137,7 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
     log_dir = config.log_dir
     log = MetricsLog(log_dir, resume=config.resume)
     split.save(log_dir / "split.json")
-    pcfg = pipeline_config(config)
+    pcfg = PipelineConfig.from_train(config)
     train_iter = iter(make_loader(reader, train_idx, pcfg, train=True))
     val_loader = make_loader(reader, val_idx, pcfg, train=False)
 

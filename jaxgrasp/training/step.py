@@ -17,15 +17,15 @@ import numpy as np
 import optax
 from jax.sharding import Mesh
 
+from jaxgrasp.grasp import MAP_KEYS
 from jaxgrasp.models.losses import grasp_loss
 from jaxgrasp.training.state import TrainState, batch_sharded, replicated
 
-TARGET_KEYS = ("quality", "cos", "sin", "width", "angle_class")
-STEP_KEYS = ("image",) + TARGET_KEYS
+STEP_KEYS = ("image",) + MAP_KEYS  # what a step reads of a batch: the input and the target maps
 
 
 def _targets(batch: dict) -> dict:
-    return {k: batch[k] for k in TARGET_KEYS if k in batch}
+    return {k: batch[k] for k in MAP_KEYS if k in batch}
 
 
 def make_train_step(model: nn.Module, tx: optax.GradientTransformation, mesh: Mesh, *,
