@@ -30,6 +30,8 @@ import numpy as np
 import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers as ocp_policies
 
+from jaxgrasp.paths import flatten
+
 ITEMS = ("variables", "train", "network", "config", "data")
 _ARRAY_ITEMS = ("variables", "train")
 
@@ -38,13 +40,8 @@ class CheckpointError(ValueError):
     """A checkpoint that is missing, unreadable, or does not fit the tree it is restored into."""
 
 
-def _path_str(path: tuple) -> str:
-    return "/".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))) for k in path)
-
-
 def _leaf_shapes(tree: Any) -> dict[str, tuple]:
-    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
-    return {_path_str(p): tuple(getattr(leaf, "shape", np.shape(leaf))) for p, leaf in leaves}
+    return {path: tuple(getattr(leaf, "shape", np.shape(leaf))) for path, leaf in flatten(tree).items()}
 
 
 def check_tree_matches(stored: Any, target: Any, *, what: str, where: str) -> None:

@@ -47,9 +47,8 @@ import jax
 import numpy as np
 import optax
 
-from jaxgrasp.models.layers import path_matched
+from jaxgrasp.paths import flatten, matches, unflatten
 
-COLLECTIONS = ("params", "batch_stats")
 PRESETS: dict[str, tuple[str, ...]] = {
     "backbone": ("stem", "fire[2-9]", "cbam[12]"),
     "early": ("stem", "cbam1", "fire[2-7]"),
@@ -64,28 +63,7 @@ class TransferError(ValueError):
     """A pattern, checkpoint or tree that does not fit the transfer asked for; names the path at fault."""
 
 
-# ----------------------------------------------------------------------------------------------- paths
-def _key_str(k) -> str:
-    return str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k))))
-
-
-def flatten(tree: Mapping[str, Any]) -> dict[str, Any]:
-    """``{'params/fire2/squeeze/conv/kernel': leaf, ...}`` of a variables (or any nested-dict) tree."""
-    leaves = jax.tree_util.tree_flatten_with_path(dict(tree))[0]
-    return {"/".join(_key_str(k) for k in path): leaf for path, leaf in leaves}
-
-
-def unflatten(flat: Mapping[str, Any]) -> dict:
-    out: dict = {}
-    for path, leaf in flat.items():
-        node = out
-        parts = path.split("/")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = leaf
-    return out
-
-
+# -------------------------------------------------------------------------------------------- patterns
 def expand_patterns(patterns: str | Iterable[str] | None) -> tuple[str, ...]:
     """Presets replaced by their patterns; every pattern checked to compile. None or () selects nothing."""
     if patterns is None:
@@ -107,19 +85,6 @@ def expand_patterns(patterns: str | Iterable[str] | None) -> tuple[str, ...]:
                                 f"{sorted(PRESETS)}") from None
         out.append(item)
     return tuple(dict.fromkeys(out))
-
-
-def matches(path: str, patterns: Iterable[str]) -> bool:
-    """Whether the expanded ``patterns`` select the leaf at full ``path`` ('params/fire2/...'); the module
-    docstring gives the rule."""
-    inner = path.partition("/")[2]
-    for p in patterns:
-        if p.startswith(tuple(c + "/" for c in COLLECTIONS)):
-            if path_matched(path, (p,)):
-                return True
-        elif path_matched(inner, (p,)):
-            return True
-    return False
 
 
 def select(variables: Mapping[str, Any], patterns: str | Iterable[str] | None) -> list[str]:

@@ -12,7 +12,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxgrasp import models, transfer
+from jaxgrasp import models, paths, transfer
 from jaxgrasp.checkpoint import CheckpointStore, load_network, save_variables
 from jaxgrasp.data.synthetic import generate_dataset
 from jaxgrasp.training import loop
@@ -52,7 +52,7 @@ def _config(root, outdir, **overrides) -> TrainConfig:
 
 
 def _flat(variables):
-    return {k: np.asarray(v) for k, v in transfer.flatten(jax.device_get(variables)).items()}
+    return {k: np.asarray(v) for k, v in paths.flatten(jax.device_get(variables)).items()}
 
 
 FINETUNE = dict(freeze=("stem", "fire[2-8]"), reinit=("head",), unfreeze_after=1, epochs=2, batches_per_epoch=2)

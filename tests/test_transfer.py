@@ -7,7 +7,7 @@ import numpy as np
 import optax
 import pytest
 
-from jaxgrasp import models, transfer
+from jaxgrasp import models, paths, transfer
 from jaxgrasp.training.config import TrainConfig
 
 NAMES = ("squeezenet", "cbam-squeezenet", "cbam-aspp-squeezenet")
@@ -31,7 +31,7 @@ def test_presets_select_the_right_modules_on_all_three_networks(name):
     backbone, head = transfer.select(variables, "backbone"), transfer.select(variables, "head")
     assert _tops(backbone) == BACKBONE | cbam
     assert _tops(head) == HEAD | aspp
-    everything = list(transfer.flatten(variables))
+    everything = list(paths.flatten(variables))
     assert sorted(backbone + head) == sorted(everything)  # a partition
     assert transfer.select(variables, "all") == everything
     assert transfer.select(variables, "none") == [] == transfer.select(variables, ())
@@ -63,7 +63,7 @@ def test_patterns_match_whole_path_parts_and_may_name_a_collection():
 def test_load_pretrained_copies_shared_leaves_and_reinitialises_the_head():
     ckpt, fresh = _random("squeezenet", 1), _random("squeezenet", 2)
     loaded, report = transfer.load_pretrained(ckpt, fresh, dont_load=["head"])
-    got, src, new = transfer.flatten(loaded), transfer.flatten(ckpt), transfer.flatten(fresh)
+    got, src, new = paths.flatten(loaded), paths.flatten(ckpt), paths.flatten(fresh)
     assert _tops(report.loaded) == BACKBONE and _tops(report.not_loaded) == HEAD
     assert set(report.reinitialised) == set(report.not_loaded) and not report.absent and not report.left_out
     for path in report.loaded:
@@ -78,7 +78,7 @@ def test_authors_squeezenet_into_cbam_aspp_reinitialises_cbam_and_aspp_and_the_r
     squeeze, full = _random("squeezenet", 1), _random("cbam-aspp-squeezenet", 2)
     loaded, report = transfer.load_pretrained(squeeze, full)
     assert _tops(report.absent) == {"cbam1", "cbam2", "aspp"} and not report.left_out
-    assert set(report.loaded) == set(transfer.flatten(squeeze))
+    assert set(report.loaded) == set(paths.flatten(squeeze))
     np.testing.assert_array_equal(loaded["params"]["cbam1"]["channel"]["fc1"]["kernel"],
                                   full["params"]["cbam1"]["channel"]["fc1"]["kernel"])
     _, back = transfer.load_pretrained(full, squeeze)
@@ -118,7 +118,7 @@ def test_frozen_leaves_get_exact_zero_updates_and_no_adam_state():
     state = tx.init(params)
     grads = jax.tree_util.tree_map(lambda p: jnp.ones_like(p), params)
     updates, state = tx.update(grads, state, params)
-    for path, u in transfer.flatten({"params": updates}).items():
+    for path, u in paths.flatten({"params": updates}).items():
         frozen = path.split("/")[1] in BACKBONE
         assert (np.all(np.asarray(u) == 0) if frozen else np.all(np.abs(np.asarray(u)) > 0.05)), path
     stored = sum(int(np.size(x)) for x in jax.tree_util.tree_leaves(state))
@@ -159,7 +159,7 @@ def test_frozen_batchnorm_runs_on_running_statistics_and_keeps_them():
         return jax.jit(lambda v, inp: net.apply(v, inp, train=True, mutable=["batch_stats"]))(variables, x)
 
     _, new = train_forward(model.clone(frozen_bn=frozen_bn))
-    old, new = transfer.flatten({"batch_stats": variables["batch_stats"]}), transfer.flatten(new)
+    old, new = paths.flatten({"batch_stats": variables["batch_stats"]}), paths.flatten(new)
     for path in old:
         same = np.array_equal(np.asarray(old[path]), np.asarray(new[path]))
         assert same == (path.split("/")[1] != "fire9"), path

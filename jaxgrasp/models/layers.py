@@ -15,15 +15,15 @@ patterns).
 
 from __future__ import annotations
 
-from typing import Sequence
-
 import functools
-import re
+from typing import Sequence
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from jaxgrasp.paths import path_matched
 
 BN_MOMENTUM = 0.9  # flax keeps 0.9 of the old running average: torch's momentum 0.1
 BN_EPSILON = 1e-5
@@ -32,23 +32,6 @@ BN_EPSILON = 1e-5
 def batch_norm(train: bool, name: str = "bn") -> nn.BatchNorm:
     """A BatchNorm with torch's BatchNorm2d defaults; batch statistics when ``train``."""
     return nn.BatchNorm(use_running_average=not train, momentum=BN_MOMENTUM, epsilon=BN_EPSILON, name=name)
-
-
-@functools.lru_cache(maxsize=256)
-def _compiled(patterns: tuple[str, ...]) -> re.Pattern | None:
-    if not patterns:
-        return None
-    try:
-        return re.compile("|".join(f"(?:{p})" for p in patterns))
-    except re.error as exc:
-        raise ValueError(f"frozen_bn: invalid regular expression among {patterns}: {exc}") from None
-
-
-def path_matched(path: str, patterns: tuple[str, ...]) -> bool:
-    """Whether ``patterns`` select the module or leaf at ``path`` ('fire2/squeeze/bn'): some pattern matches
-    the whole path, or a leading run of its '/'-separated parts (the rule of ``jaxgrasp.transfer``)."""
-    regex = _compiled(tuple(patterns))
-    return regex is not None and re.fullmatch(f"(?:{regex.pattern})(?:/.*)?", path) is not None
 
 
 def bn_is_frozen(module: nn.Module, frozen_bn: tuple[str, ...], name: str = "bn") -> bool:

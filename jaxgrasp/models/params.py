@@ -29,6 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgrasp.paths import flatten
+
 
 def count_params(params: Any) -> int:
     """Number of scalars in a parameter tree (as flax's examples/imagenet counts them)."""
@@ -95,8 +97,8 @@ def param_table(model: nn.Module, variables: Mapping[str, Any], input_size: tupl
     calls = module_calls(model, variables, input_size)
     unique: dict[str, int] = {}
     per_call: dict[str, int] = {}
-    for path, leaf in jax.tree_util.tree_flatten_with_path(variables["params"])[0]:
-        names = tuple(k.key for k in path)
+    for path, leaf in flatten(variables["params"]).items():
+        names = tuple(path.split("/"))
         owner = names[:-1]
         if calls[owner] == 0:
             raise RuntimeError(f"parameter {'/'.join(names)} belongs to a module the forward pass never calls")

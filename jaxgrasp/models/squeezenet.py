@@ -34,7 +34,8 @@ import jax
 from jaxgrasp.architecture import (ASPP_PLACEMENTS, CONV10_FEATURES, FIRES, HEADS, POOL_AFTER,  # noqa: F401
                                    default_aspp_channels, output_names)
 from jaxgrasp.grasp import NUM_ANGLE_CLASSES  # the paper's 18 ten-degree bins + background (19)
-from jaxgrasp.models.layers import ASPP, CBAM, ConvBN, Fire, max_pool_2x2, path_matched, upsample_nearest
+from jaxgrasp.models.layers import ASPP, CBAM, ConvBN, Fire, max_pool_2x2, upsample_nearest
+from jaxgrasp.paths import path_matched
 
 
 class GraspSqueezeNet(nn.Module):
@@ -79,7 +80,10 @@ class GraspSqueezeNet(nn.Module):
             raise ValueError(f"input must be at least 8x8 (three 2x2 poolings), got {tuple(x.shape[1:3])}")
         if isinstance(self.frozen_bn, str) or not all(isinstance(p, str) for p in self.frozen_bn):
             raise ValueError(f"frozen_bn must be a tuple of module-path patterns, got {self.frozen_bn!r}")
-        path_matched("", tuple(self.frozen_bn))  # a bad regular expression fails here, naming itself
+        try:
+            path_matched("", tuple(self.frozen_bn))  # a bad regular expression fails here, naming itself
+        except ValueError as exc:
+            raise ValueError(f"frozen_bn: {exc}") from None
 
     @nn.compact
     def __call__(self, x: jax.Array, train: bool = False) -> dict[str, jax.Array]:

@@ -26,13 +26,13 @@ import collections
 import os
 from typing import Any, Mapping
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import torch
 from torch import nn
 
 from jaxgrasp.models.registry import abstract_variables, build_from_spec, describe
+from jaxgrasp.paths import COLLECTIONS, flatten, unflatten
 from jaxgrasp.torch.networks import mirror
 
 _CONV = {"weight": ("params", "kernel"), "bias": ("params", "bias")}
@@ -81,30 +81,16 @@ def key_map(net: nn.Module) -> dict[str, tuple[str, ...] | None]:
     return mapping
 
 
-def _flat(tree: Mapping[str, Any]) -> dict[tuple[str, ...], Any]:
-    return {tuple(k.key for k in path): leaf for path, leaf in jax.tree_util.tree_flatten_with_path(dict(tree))[0]}
-
-
-def _nest(flat: Mapping[tuple[str, ...], Any]) -> dict:
-    out: dict = {}
-    for path, leaf in flat.items():
-        node = out
-        for part in path[:-1]:
-            node = node.setdefault(part, {})
-        node[path[-1]] = leaf
-    return out
-
-
-def _expected_flax(model) -> dict[tuple[str, ...], tuple[int, ...]]:
-    return {p: tuple(v.shape) for p, v in _flat(abstract_variables(model)).items()}
+def _expected_flax(model) -> dict[str, tuple[int, ...]]:
+    return {p: tuple(v.shape) for p, v in flatten(abstract_variables(model)).items()}
 
 
 def _torch_to_flax_value(key: str, value: np.ndarray) -> np.ndarray:
     return value.transpose(2, 3, 1, 0) if key.endswith(".weight") and value.ndim == 4 else value
 
 
-def _flax_to_torch_value(path: tuple[str, ...], value: np.ndarray) -> np.ndarray:
-    return value.transpose(3, 2, 0, 1) if path[-1] == "kernel" else value
+def _flax_to_torch_value(path: str, value: np.ndarray) -> np.ndarray:
+    return value.transpose(3, 2, 0, 1) if path.endswith("/kernel") else value
 
 
 def torch_to_jax(state_dict: Mapping[str, torch.Tensor], network) -> dict:
@@ -129,12 +115,12 @@ def torch_to_jax(state_dict: Mapping[str, torch.Tensor], network) -> dict:
             continue
         value = state_dict[key].detach().cpu()
         value = value.numpy() if value.dtype == torch.float32 else value.to(torch.float32).numpy()
-        flat[path] = jnp.asarray(_torch_to_flax_value(key, value))
+        flat["/".join(path)] = jnp.asarray(_torch_to_flax_value(key, value))
     want = _expected_flax(model)
     got = {p: tuple(v.shape) for p, v in flat.items()}
     if got != want:  # the key map and the linen module disagree: a bug here, not in the input
         raise ConversionError(f"converted tree differs from {name!r}'s variables at {sorted(set(got) ^ set(want))}")
-    return _nest(flat)
+    return unflatten(flat)
 
 
 def jax_to_torch(variables: Mapping[str, Any], network, *, num_batches_tracked: int = 0
@@ -143,27 +129,28 @@ def jax_to_torch(variables: Mapping[str, Any], network, *, num_batches_tracked: 
     model = build_from_spec(network)
     net = mirror(model)
     name = describe(model)["name"]
-    for collection in ("params", "batch_stats"):
+    for collection in COLLECTIONS:
         if collection not in variables:
             raise ConversionError(f"variables lack the {collection!r} collection; they hold {sorted(variables)}")
-    flat = _flat({c: variables[c] for c in ("params", "batch_stats")})
+    flat = flatten({c: variables[c] for c in COLLECTIONS})
     want = _expected_flax(model)
     for path in flat:
         if path not in want:
-            raise ConversionError(f"variables entry {'/'.join(path)!r} is unexpected: {name!r} has no such leaf")
+            raise ConversionError(f"variables entry {path!r} is unexpected: {name!r} has no such leaf")
     for path, shape in want.items():
         if path not in flat:
-            raise ConversionError(f"variables lack {'/'.join(path)!r} that {name!r} expects (shape {shape})")
+            raise ConversionError(f"variables lack {path!r} that {name!r} expects (shape {shape})")
         if tuple(np.shape(flat[path])) != shape:
-            raise ConversionError(f"variables entry {'/'.join(path)!r} has shape {tuple(np.shape(flat[path]))}, "
+            raise ConversionError(f"variables entry {path!r} has shape {tuple(np.shape(flat[path]))}, "
                                   f"{name!r} expects {shape}")
     out: collections.OrderedDict[str, torch.Tensor] = collections.OrderedDict()
     for key, path in key_map(net).items():
         if path is None:
             out[key] = torch.tensor(int(num_batches_tracked), dtype=torch.int64)
             continue
-        value = np.array(flat[path], dtype=np.float32)  # a writable copy, detached from the jax buffer
-        out[key] = torch.from_numpy(np.ascontiguousarray(_flax_to_torch_value(path, value)))
+        leaf = "/".join(path)
+        value = np.array(flat[leaf], dtype=np.float32)  # a writable copy, detached from the jax buffer
+        out[key] = torch.from_numpy(np.ascontiguousarray(_flax_to_torch_value(leaf, value)))
     return collections.OrderedDict((k, out[k]) for k in net.state_dict())
 
 
