@@ -1,16 +1,19 @@
 """Checkpoints: the only module that talks to orbax.
 
 A checkpoint directory (e.g. ``checkpoints/cornell.ckpt``) is an orbax ``CheckpointManager`` root with one
-numbered sub-directory per saved step. Each step holds up to five items:
+numbered sub-directory per saved step. Each step holds up to six items:
 
 - ``variables``: ``{'params', 'batch_stats'}``, everything needed to run the network;
 - ``train``: optimiser state, step, epoch and PRNG key, needed only to resume training;
 - ``network``: JSON ``{'name': ..., 'options': {...}}`` from which ``jaxgrasp.models.build`` rebuilds the net;
 - ``config``: JSON of the full run configuration;
-- ``data``: JSON holding the data iterator state, so a resumed run sees exactly the batches it would have.
+- ``data``: JSON holding the data iterator state, so a resumed run sees exactly the batches it would have;
+- ``input``: JSON of the input spec the network was trained on (``jaxgrasp.frames.InputSpec``), so that the
+  camera side needs nothing of the training configuration.
 
-Only ``variables`` and ``network`` are required: ``train.import_torch`` writes just those, and every reader
-(fine-tuning, evaluation, export) restores ``variables`` alone.
+Only ``variables`` and ``network`` are required: ``train.import_torch`` writes just those. Fine-tuning,
+evaluation, export and detection all read a checkpoint through ``read_checkpoint``, one step by one rule
+(the best by validation accuracy, else the latest); only resuming a run reads its training state.
 
 Writes are atomic: orbax writes each step into a temporary directory and renames it when complete, so a run
 killed during a save leaves the previous step readable. Saves are asynchronous; ``close()`` (or the context
@@ -20,9 +23,11 @@ background thread.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pathlib
+import time
 from typing import Any, Mapping
 
 import jax
@@ -30,9 +35,10 @@ import numpy as np
 import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers as ocp_policies
 
+from jaxgrasp import models  # models never import checkpoint
 from jaxgrasp.paths import flatten
 
-ITEMS = ("variables", "train", "network", "config", "data")
+ITEMS = ("variables", "train", "network", "config", "data", "input")
 _ARRAY_ITEMS = ("variables", "train")
 
 
@@ -92,7 +98,8 @@ class CheckpointStore:
     # -- writing -------------------------------------------------------------------------------------------
     def save(self, step: int, *, variables: Mapping[str, Any], network: Mapping[str, Any],
              train: Mapping[str, Any] | None = None, config: Mapping[str, Any] | None = None,
-             data: Mapping[str, Any] | None = None, metrics: Mapping[str, float] | None = None) -> None:
+             data: Mapping[str, Any] | None = None, input: Mapping[str, Any] | None = None,
+             metrics: Mapping[str, float] | None = None) -> None:
         """Start an asynchronous, atomic save of one step (``close``/``wait`` to finish it)."""
         items = {
             "variables": ocp.args.StandardSave(dict(variables)),
@@ -100,10 +107,9 @@ class CheckpointStore:
         }
         if train is not None:
             items["train"] = ocp.args.StandardSave(dict(train))
-        if config is not None:
-            items["config"] = ocp.args.JsonSave(_jsonable(config))
-        if data is not None:
-            items["data"] = ocp.args.JsonSave(_jsonable(data))
+        for name, item in (("config", config), ("data", data), ("input", input)):
+            if item is not None:
+                items[name] = ocp.args.JsonSave(_jsonable(item))
         metrics = None if metrics is None else {k: float(v) for k, v in metrics.items()}
         self._manager.save(int(step), args=ocp.args.Composite(**items), metrics=metrics, force=True)
 
@@ -149,7 +155,7 @@ class CheckpointStore:
         return (self.directory / str(step) / item).exists()
 
     def read_json(self, item: str, step: int | str | None = None) -> dict | None:
-        """The ``network``, ``config`` or ``data`` JSON item, or None when that step did not save it."""
+        """The ``network``, ``config``, ``data`` or ``input`` JSON item, or None when that step did not save it."""
         resolved = self.resolve(step)
         if not self._has_item(resolved, item):
             return None
@@ -213,21 +219,62 @@ def save_variables(directory: str | os.PathLike, variables: Mapping[str, Any], n
     return store.directory
 
 
-def load_network(directory: str | os.PathLike, step: int | str | None = None) -> tuple[dict, dict, dict | None]:
-    """Open a checkpoint directory: returns (network spec, variables, config), building the net to restore.
+@dataclasses.dataclass(frozen=True)
+class Checkpoint:
+    """One step of a checkpoint directory, as ``read_checkpoint`` returns it."""
 
-    ``step`` may be an int, "latest" (default) or "best" (see ``CheckpointStore.resolve``).
+    directory: pathlib.Path
+    step: int
+    network: dict  # {'name', 'options'}: models.build(**network) rebuilds the net
+    variables: dict | None  # {'params', 'batch_stats'}; None when read with variables=False
+    config: dict | None  # the run's configuration, None for an import
+    input: dict | None  # the recorded input spec (jaxgrasp.frames.InputSpec.to_dict()), None before it existed
+
+
+def read_checkpoint(directory: str | os.PathLike, step: int | str | None = "best", *,
+                    variables: bool = True) -> Checkpoint:
+    """The one way to read a checkpoint: network, variables, config and input spec of one step, opened once.
+
+    ``step``: "best" (also None; the best step by validation accuracy, else the latest: an import has one
+    step and no metrics), "latest" or an int. The variables are restored into the abstract variables of
+    the checkpoint's own network; ``variables=False`` reads only the JSON items.
     """
-    from jaxgrasp import models  # models never import checkpoint, so this stays one-way
-
     store = CheckpointStore(directory, read_only=True)
     try:
-        network = store.read_json("network", step)
+        resolved = store.resolve("best" if step is None else step)
+        network = store.read_json("network", resolved)
         if network is None:
-            raise CheckpointError(f"{store.directory}: step has no 'network' item; cannot tell which net to build")
-        model = models.build(network["name"], **network.get("options", {}))
-        variables = store.restore_variables(models.abstract_variables(model), step)
-        config = store.read_json("config", step)
+            raise CheckpointError(f"{store.directory}/{resolved}: holds no 'network' item; cannot tell which net "
+                                  "to build")
+        restored = None
+        if variables:
+            model = models.build(network["name"], **network.get("options", {}))
+            restored = store.restore_variables(models.abstract_variables(model), resolved)
+        return Checkpoint(directory=store.directory, step=int(resolved), network=network, variables=restored,
+                          config=store.read_json("config", resolved), input=store.read_json("input", resolved))
     finally:
         store.close()
-    return network, variables, config
+
+
+def latest_step(directory: str | os.PathLike) -> int | None:
+    """The latest finished step in ``directory``, None when it holds none (or does not exist)."""
+    if not pathlib.Path(directory).is_dir():
+        return None
+    with CheckpointStore(directory, read_only=True) as store:
+        return store.latest_step()
+
+
+def set_aside(*directories: str | os.PathLike) -> list[tuple[pathlib.Path, pathlib.Path]]:
+    """Rename each non-empty directory to '<name>.old-<time>' (the (old, new) pairs): a fresh run into a
+    directory that holds an earlier one would mix the steps of two runs, which breaks the later saves (orbax
+    refuses a step that exists) and the best-step choice, and deleting finished work is not ours to do."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    moved = []
+    for path in map(pathlib.Path, directories):
+        if path.exists() and any(path.iterdir()):
+            aside, n = path.with_name(f"{path.name}.old-{stamp}"), 1
+            while aside.exists():  # two runs in one second
+                aside, n = path.with_name(f"{path.name}.old-{stamp}-{n}"), n + 1
+            path.rename(aside)
+            moved.append((path, aside))
+    return moved

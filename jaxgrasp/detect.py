@@ -54,20 +54,21 @@ class GraspDetector:
     @classmethod
     def from_checkpoint(cls, directory: str | os.PathLike, *, step: int | str | None = None,
                         **settings) -> "GraspDetector":
-        """The JAX model of a checkpoint (its best step, else its latest) with the input spec of its config,
+        """The JAX model of a checkpoint (its best step, else its latest) with the input spec it was trained on,
         its BatchNorms folded into the convolutions (`jaxgrasp.models.fold`)."""
         from jaxgrasp import models
         from jaxgrasp.export import jax_forward, read_for_inference
         from jaxgrasp.models.fold import fold_batchnorm
 
-        network, variables, spec, _, resolved = read_for_inference(directory, step)
-        _, folded = fold_batchnorm(models.build_from_spec(network), variables)
-        forward = jax_forward(network, folded=True)
+        checkpoint, spec, _ = read_for_inference(directory, step)
+        _, folded = fold_batchnorm(models.build_from_spec(checkpoint.network), checkpoint.variables)
+        forward = jax_forward(checkpoint.network, folded=True)
 
         def predict(x: np.ndarray) -> dict[str, np.ndarray]:
             return {k: np.asarray(v) for k, v in forward(folded, x).items()}
 
-        return cls(predict=predict, spec=spec, source=f"{os.fspath(directory)} step {resolved} (JAX)", **settings)
+        return cls(predict=predict, spec=spec, source=f"{os.fspath(directory)} step {checkpoint.step} (JAX)",
+                   **settings)
 
     @classmethod
     def from_export(cls, path: str | os.PathLike, **settings) -> "GraspDetector":

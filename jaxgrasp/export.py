@@ -30,7 +30,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from jaxgrasp.frames import InputSpec, decode_distance, input_spec_from_config
+from jaxgrasp.frames import InputSpec, decode_distance
 from jaxgrasp.grasp import WIDTH_SCALE
 
 FORMATS = ("torch", "torchscript", "onnx")
@@ -91,29 +91,20 @@ class ExportedModel:
 # ------------------------------------------------------------------------------------- JAX side
 
 
-def read_checkpoint(directory: str | os.PathLike, step: int | str | None = None) -> tuple[dict, dict, dict | None, int]:
-    """(network spec, variables, stored config or None, step) of a checkpoint; ``step`` None or 'best': the
-    best step by validation accuracy when the run recorded one, else the latest (an import has no metrics)."""
-    from jaxgrasp.checkpoint import CheckpointStore, load_network
-
-    with CheckpointStore(directory, read_only=True) as store:
-        resolved = store.resolve("best" if step is None else step)
-    network, variables, config = load_network(directory, resolved)
-    return network, variables, config, int(resolved)
-
-
 def read_for_inference(directory: str | os.PathLike, step: int | str | None = None):
-    """`read_checkpoint` plus the input spec of its config (and where that came from), checked against the
-    network's input channels: (network, variables, spec, spec source, step)."""
+    """The checkpoint (`jaxgrasp.checkpoint.read_checkpoint`: best step, else latest) with its input spec and
+    where that came from, checked against the network's input channels: (checkpoint, spec, spec source)."""
     from jaxgrasp import models
+    from jaxgrasp.checkpoint import read_checkpoint
+    from jaxgrasp.frames import checkpoint_input_spec
 
-    network, variables, config, resolved = read_checkpoint(directory, step)
-    spec, source = input_spec_from_config(config)
-    model = models.build_from_spec(network)
+    checkpoint = read_checkpoint(directory, step)
+    spec, source = checkpoint_input_spec(checkpoint.input, checkpoint.config)
+    model = models.build_from_spec(checkpoint.network)
     if model.in_channels != spec.in_channels:
         raise ExportError(f"{directory}: the network takes {model.in_channels} input channel(s), but the input "
-                          f"spec of its config ({source}) is {'+'.join(spec.channels)} ({spec.in_channels})")
-    return network, variables, spec, source, resolved
+                          f"spec of its checkpoint ({source}) is {'+'.join(spec.channels)} ({spec.in_channels})")
+    return checkpoint, spec, source
 
 
 @functools.lru_cache(maxsize=8)
@@ -181,7 +172,8 @@ def export_checkpoint(ckpt: str | os.PathLike, fmt: str = "torch", out: str | os
 
     if fmt not in FORMATS:
         raise ExportError(f"format {fmt!r}: expected one of {', '.join(FORMATS)}")
-    network, variables, spec, source, resolved = read_for_inference(ckpt, step)
+    checkpoint, spec, source = read_for_inference(ckpt, step)
+    network, variables, resolved = checkpoint.network, checkpoint.variables, checkpoint.step
     model = models.build_from_spec(network)
     out = pathlib.Path(out).absolute() if out is not None else default_out(ckpt, fmt)
     if out.is_dir():

@@ -81,23 +81,33 @@ class InputSpec:
 
 
 def input_spec_from_config(stored: Mapping[str, Any] | None) -> tuple[InputSpec, str]:
-    """(InputSpec, where it came from) of a checkpoint's stored training config; fields it lacks take
-    TrainConfig's defaults, and the note says so (an import_torch checkpoint stores no config at all)."""
-    from jaxgrasp.training.config import TrainConfig  # a plain dataclass module: no JAX
-
-    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
-    fields = ("use_depth", "use_rgb", "input_size", "crop_size", "crop")
+    """(InputSpec, where it came from) of a training configuration (`TrainConfig`'s fields as a dict, e.g. the
+    one a checkpoint stores); fields it lacks take `InputSpec`'s defaults, which are TrainConfig's (a test
+    holds them equal), and the note says so (an import_torch checkpoint stores no config at all)."""
+    default = InputSpec()
+    defaults = {"use_depth": "depth" in default.channels, "use_rgb": "rgb" in default.channels,
+                "input_size": default.input_size, "crop_size": default.crop_size, "crop": default.crop}
     if not stored:
-        values, note = {k: defaults[k] for k in fields}, "TrainConfig defaults (the checkpoint stores no config)"
+        values, note = defaults, "TrainConfig defaults (the checkpoint stores no config)"
     else:
-        missing = [k for k in fields if k not in stored]
-        values = {k: stored.get(k, defaults[k]) for k in fields}
+        missing = [k for k in defaults if k not in stored]
+        values = {k: stored.get(k, v) for k, v in defaults.items()}
         note = "checkpoint config" + (f" (TrainConfig defaults for {', '.join(missing)})" if missing else "")
-    channels = tuple(c for c, on in (("depth", values["use_depth"]), ("rgb", values["use_rgb"])) if on)
+    channels = tuple(c for c, on in zip(CHANNELS, (values["use_depth"], values["use_rgb"])) if on)
     crop_size = values["crop_size"] or values["input_size"]  # TrainConfig: a crop_size of None means no resize
     spec = InputSpec(channels=channels, input_size=int(values["input_size"]), crop_size=int(crop_size),
                      crop=values["crop"])
     return spec, note
+
+
+def checkpoint_input_spec(recorded: Mapping[str, Any] | None, config: Mapping[str, Any] | None
+                          ) -> tuple[InputSpec, str]:
+    """(InputSpec, where it came from) of a checkpoint: the spec recorded with it at training time (its
+    'input' item), else the one its stored configuration implies (checkpoints written before the item
+    existed, and imports, which store neither)."""
+    if recorded:
+        return InputSpec.from_dict(recorded), "checkpoint input spec"
+    return input_spec_from_config(config)
 
 
 def decode_distance(spec: InputSpec) -> int:

@@ -118,43 +118,18 @@ class LoadReport:
         ])
 
 
-def read_network(directory: str | os.PathLike) -> dict:
-    """The ``network`` spec ``{'name', 'options'}`` recorded in a checkpoint directory (latest step)."""
-    from jaxgrasp.checkpoint import CheckpointError, CheckpointStore
-
-    with CheckpointStore(directory, read_only=True) as store:
-        spec = store.read_json("network")
-    if spec is None:
-        raise CheckpointError(f"{directory}: holds no 'network' item; cannot tell which net it is")
-    return spec
-
-
-def read_checkpoint(directory: str | os.PathLike, step: int | str | None = None) -> tuple[dict, dict]:
-    """(network spec, variables) of a checkpoint from ``train.pretrain`` or ``train.import_torch``.
-
-    ``step`` None: the best step by validation accuracy when the run recorded one, else the latest (an
-    import has one step, no metrics). Restores into the abstract variables of the checkpoint's own network.
-    """
-    from jaxgrasp.checkpoint import load_network
-
-    network, variables, _ = load_network(directory, "best" if step is None else step)
-    return network, variables
-
-
-def load_pretrained(checkpoint: str | os.PathLike | Mapping[str, Any], target_variables: Mapping[str, Any],
-                    dont_load: str | Iterable[str] | None = (), *, step: int | str | None = None
+def load_pretrained(pretrained: Mapping[str, Any], target_variables: Mapping[str, Any],
+                    dont_load: str | Iterable[str] | None = (), *, source: str = "the given variables"
                     ) -> tuple[dict, LoadReport]:
-    """``target_variables`` (a fresh init) with every leaf of ``checkpoint`` it shares copied in.
+    """``target_variables`` (a fresh init) with every leaf of the ``pretrained`` variables tree it shares
+    copied in: a pure function on trees (big_vision's ``merge_params``); ``source`` names the tree in the
+    report and the errors (``jaxgrasp.checkpoint.read_checkpoint`` reads one from a directory).
 
-    ``checkpoint`` is a checkpoint directory (see ``read_checkpoint``) or a variables tree. ``dont_load``
-    (patterns or presets) selects leaves to keep from the fresh init. A shared leaf of another shape that
-    ``dont_load`` does not select is a ``TransferError`` naming its path. Values take the target's dtype.
+    ``dont_load`` (patterns or presets) selects leaves to keep from the fresh init. A shared leaf of another
+    shape that ``dont_load`` does not select is a ``TransferError`` naming its path. Values take the
+    target's dtype.
     """
-    if isinstance(checkpoint, Mapping):
-        source_name, source = "the given variables", flatten(checkpoint)
-    else:
-        source_name = os.fspath(checkpoint)
-        source = flatten(read_checkpoint(checkpoint, step)[1])
+    source_name, source = source, flatten(pretrained)
     target = flatten(target_variables)
     skip = expand_patterns(dont_load)
     out, loaded, not_loaded, absent = {}, [], [], []

@@ -94,6 +94,23 @@ def test_broken_export_fails_parity_and_writes_nothing(tiny_ckpt, torch_export, 
     assert (old.read_bytes(), export.sidecar_path(old).read_text()) == before  # the earlier export is untouched
 
 
+def test_input_spec_defaults_are_the_training_defaults():
+    """frames takes its fallback defaults from InputSpec, not from the training config it must not import."""
+    import dataclasses
+
+    from jaxgrasp.training.config import TrainConfig
+
+    assert input_spec_from_config(dataclasses.asdict(TrainConfig()))[0] == InputSpec()
+
+
+def test_a_recorded_input_spec_comes_before_the_config():
+    from jaxgrasp.frames import checkpoint_input_spec
+
+    recorded = InputSpec(("depth", "rgb"), 96, 250, "label-centre")
+    assert checkpoint_input_spec(recorded.to_dict(), CONFIG) == (recorded, "checkpoint input spec")
+    assert checkpoint_input_spec(None, CONFIG) == input_spec_from_config(CONFIG)
+
+
 def test_input_spec_defaults_when_the_checkpoint_stores_no_config():
     spec, note = input_spec_from_config(None)  # an import_torch checkpoint
     assert spec == InputSpec(("depth",), 128, 300, "centre") and "TrainConfig defaults" in note

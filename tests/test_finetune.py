@@ -4,6 +4,7 @@ ones moved, unfreezing and resuming, the train.finetune command and the param_tr
 (A checkpoint that does not fit the network fails in `transfer.load_pretrained`, which fit calls first
 thing; tests/test_transfer.py checks that message without paying for a training run here.)"""
 
+import contextlib
 import dataclasses
 import json
 import pathlib
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from jaxgrasp import models, paths, transfer
-from jaxgrasp.checkpoint import CheckpointStore, load_network, save_variables
+from jaxgrasp.checkpoint import CheckpointStore, read_checkpoint, save_variables
 from jaxgrasp.data.synthetic import generate_dataset
 from jaxgrasp.training import loop
 from jaxgrasp.training.config import TrainConfig
@@ -58,19 +59,40 @@ def _flat(variables):
 FINETUNE = dict(freeze=("stem", "fire[2-8]"), reinit=("head",), unfreeze_after=1, epochs=2, batches_per_epoch=2)
 
 
+@contextlib.contextmanager
+def counting_opens():
+    """The directories of every CheckpointStore opened inside the block (absolute paths)."""
+    opened = []
+    real = CheckpointStore.__init__
+
+    def spy(self, directory, *args, **kw):
+        opened.append(pathlib.Path(directory).absolute())
+        real(self, directory, *args, **kw)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(CheckpointStore, "__init__", spy)
+        yield opened
+
+
+OPENS = {}  # fixture -> how often it opened the --init checkpoint
+
+
 @pytest.fixture(scope="module")
 def finetuned(multi_root, pretrained, tmp_path_factory):
     """stem and fire2..fire8 frozen for one epoch (fire9 trains, BatchNorm statistics included), the head
     re-initialised; all of it trains in the second epoch."""
     config = _config(multi_root, tmp_path_factory.mktemp("ft"), init=str(pretrained), **FINETUNE)
-    return config, loop.fit(config, say=_quiet)
+    with counting_opens() as opened:
+        result = loop.fit(config, say=_quiet)
+    OPENS["fit"] = opened.count(pretrained.absolute())
+    return config, result
 
 
 def test_frozen_leaves_are_bit_identical_and_trainable_ones_moved(finetuned, pretrained):
     config, result = finetuned
-    ckpt = _flat(load_network(pretrained)[1])
+    ckpt = _flat(read_checkpoint(pretrained).variables)
     fresh = _flat(models.init_variables(models.build("squeezenet"), jax.random.key(config.seed), (64, 64)))
-    epoch1 = _flat(load_network(result.ckpt_dir, 2)[1])  # the end of the frozen epoch
+    epoch1 = _flat(read_checkpoint(result.ckpt_dir, 2).variables)  # the end of the frozen epoch
     frozen_modules = BACKBONE - {"fire9"}
     counts = {"frozen": 0, "moved": 0}
     for path, value in epoch1.items():
@@ -89,9 +111,9 @@ def test_frozen_leaves_are_bit_identical_and_trainable_ones_moved(finetuned, pre
 
 def test_unfreeze_after_trains_the_frozen_part_from_then_on(finetuned, pretrained):
     _, result = finetuned
-    ckpt, epoch1 = _flat(load_network(pretrained)[1]), _flat(load_network(result.ckpt_dir, 2)[1])
+    ckpt, epoch1 = _flat(read_checkpoint(pretrained).variables), _flat(read_checkpoint(result.ckpt_dir, 2).variables)
     final = _flat(result.state.variables)
-    np.testing.assert_array_equal(_flat(load_network(result.ckpt_dir, "latest")[1])["params/stem/conv/kernel"],
+    np.testing.assert_array_equal(_flat(read_checkpoint(result.ckpt_dir, "latest").variables)["params/stem/conv/kernel"],
                                   final["params/stem/conv/kernel"])
     for path, value in final.items():
         assert not np.array_equal(value, epoch1[path]), f"{path} did not move in the unfrozen epoch"
@@ -143,7 +165,16 @@ def command_run(pretrained, multi_root, tmp_path_factory):
             "64", "--crop-size", "200", "--batch-size", "4", "--epochs", "1", "--batches-per-epoch", "2",
             "--val-batches", "1", "--top-k", "5", "--lr", "3e-3", "--lr-schedule", "constant",
             "--freeze", *FINETUNE["freeze"], "--unfreeze-after", "1", "--no-progress", "--outdir", str(out)]
-    return out, finetune.main(argv)
+    with counting_opens() as opened:
+        ran = finetune.main(argv)
+    OPENS["train.finetune"] = opened.count(pretrained.absolute())
+    return out, ran
+
+
+def test_a_run_opens_the_init_checkpoint_once(finetuned, command_run):
+    """fit reads --init once (network, variables) and hands the tree to load_pretrained; train.finetune reads
+    it once for its defaults and passes it on."""
+    assert OPENS == {"fit": 1, "train.finetune": 1}
 
 
 def test_finetune_defaults_and_network_from_the_init_checkpoint(pretrained):

@@ -62,6 +62,15 @@ def test_a_few_steps_lower_the_loss(full_run):
     assert 0.0 <= full_run.metrics["val_accuracy"] <= 1.0
 
 
+def test_checkpoints_record_the_input_spec(full_run):
+    from jaxgrasp.checkpoint import read_checkpoint
+    from jaxgrasp.frames import InputSpec, checkpoint_input_spec
+
+    checkpoint = read_checkpoint(full_run.ckpt_dir, variables=False)
+    assert checkpoint.input == InputSpec(("depth",), 64, 200, "centre").to_dict() and checkpoint.variables is None
+    assert checkpoint_input_spec(checkpoint.input, checkpoint.config)[1] == "checkpoint input spec"
+
+
 def test_same_seed_same_parameters(synthetic_root, tmp_path, full_run):
     again = loop.fit(_config(synthetic_root, tmp_path, **RUN), say=_quiet)
     for x, y in zip(_leaves(full_run.state.variables), _leaves(again.state.variables)):

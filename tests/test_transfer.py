@@ -102,10 +102,14 @@ def test_load_pretrained_reads_an_import_torch_checkpoint(tmp_path):
 
     source = _random("squeezenet", 3)
     torch.save(jax_to_torch(source, "squeezenet"), tmp_path / "weights.pt")
+    from jaxgrasp.checkpoint import read_checkpoint
+
     import_state_dict(tmp_path / "weights.pt", "squeezenet", tmp_path / "imported", check_size=32)
-    assert transfer.read_network(tmp_path / "imported")["name"] == "squeezenet"
+    imported = read_checkpoint(tmp_path / "imported")
+    assert imported.network["name"] == "squeezenet"
     target = _random("cbam-aspp-squeezenet", 4)
-    loaded, report = transfer.load_pretrained(tmp_path / "imported", target, dont_load="head")
+    loaded, report = transfer.load_pretrained(imported.variables, target, dont_load="head",
+                                              source=str(tmp_path / "imported"))
     assert _tops(report.loaded) == BACKBONE and _tops(report.absent) == {"cbam1", "cbam2", "aspp"}
     np.testing.assert_array_equal(loaded["batch_stats"]["fire5"]["expand_3x3"]["bn"]["var"],
                                   source["batch_stats"]["fire5"]["expand_3x3"]["bn"]["var"])

@@ -33,8 +33,12 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+from typing import TYPE_CHECKING
 
 from jaxgrasp.training.config import TrainConfig, add_flags, from_args
+
+if TYPE_CHECKING:  # reading one imports orbax: after flag parsing, so --help stays instant
+    from jaxgrasp.checkpoint import Checkpoint
 
 FINETUNE_DEFAULTS = dict(
     init="checkpoints/cornell.ckpt", dataset="synthetic", synthetic_multi=True, synthetic_count=60, split=0.7,
@@ -47,7 +51,9 @@ NOTES = {"network": "the --init checkpoint's network (cbam-aspp-squeezenet with 
          "reinit": "head with --init"}
 
 
-def parse_config(argv=None) -> TrainConfig:
+def parse(argv=None) -> tuple[TrainConfig, Checkpoint | None]:
+    """The run's TrainConfig and its --init checkpoint (read here once, for the network and head defaults,
+    and handed to the loop so that it is not read again)."""
     parser = argparse.ArgumentParser(prog="python -m train.finetune", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flags(parser, defaults=FINETUNE_DEFAULTS, default_notes=NOTES)
@@ -55,28 +61,31 @@ def parse_config(argv=None) -> TrainConfig:
     if args.init is not None and not pathlib.Path(args.init).is_dir():
         parser.error(f"--init {args.init}: no such checkpoint directory (write one with python -m train.pretrain "
                      "or python -m train.import_torch, or pass --init none to train from scratch)")
-    if args.network is None or args.head is None:
-        spec = None
-        if args.init is not None:
-            from jaxgrasp.transfer import read_network
+    init = None
+    if args.init is not None:
+        from jaxgrasp.checkpoint import read_checkpoint
 
-            spec = read_network(args.init)
-        if args.network is None:
-            args.network = spec["name"] if spec else TrainConfig.network
-        if args.head is None:
-            args.head = spec.get("options", {}).get("head", TrainConfig.head) if spec else TrainConfig.head
+        init = read_checkpoint(args.init)
+    if args.network is None:
+        args.network = init.network["name"] if init else TrainConfig.network
+    if args.head is None:
+        args.head = init.network.get("options", {}).get("head", TrainConfig.head) if init else TrainConfig.head
     for key, preset in TRANSFER.items():
         if getattr(args, key) is None:
             setattr(args, key, preset if args.init is not None else ())
-    return from_args(args)
+    return from_args(args), init
+
+
+def parse_config(argv=None) -> TrainConfig:
+    return parse(argv)[0]
 
 
 def main(argv=None):
-    config = parse_config(argv)
+    config, init = parse(argv)
     from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint, summary_line
     from jaxgrasp.training.loop import fit  # after flag parsing, so --help stays instant
 
-    result = fit(config)
+    result = fit(config, init=init)
     figure = result.log_dir / "predictions.png"
     metrics = evaluate_checkpoint(result.ckpt_dir, step="latest", split="val", figure=figure, figure_samples=6,
                                   split_file=str(result.log_dir / "split.json"), progress=False)

@@ -9,7 +9,7 @@ import dataclasses
 import pathlib
 
 from jaxgrasp import models
-from jaxgrasp.checkpoint import load_network
+from jaxgrasp.checkpoint import read_checkpoint
 from jaxgrasp.data.config import PipelineConfig
 from jaxgrasp.data.pipeline import make_loader
 from jaxgrasp.figures import prediction_figure
@@ -36,9 +36,10 @@ def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", s
     `overrides` are TrainConfig fields (e.g. dataset, dataset_path, split_file, batch_size). With another
     data set than the run's, every sample is scored ('all'). Writes `figure` (PNG) when given.
     """
-    network, variables, stored = load_network(ckpt, step)
+    checkpoint = read_checkpoint(ckpt, step)
+    network, variables = checkpoint.network, checkpoint.variables
     new_data = any(overrides.get(k) is not None for k in ("dataset", "dataset_path"))
-    config = config_from_checkpoint(stored, **overrides)
+    config = config_from_checkpoint(checkpoint.config, **overrides)
     if network["options"].get("in_channels", config.in_channels) != config.in_channels:
         raise ValueError(f"{ckpt}: the network takes {network['options']['in_channels']} input channels, the "
                          f"data flags give {config.in_channels} (--use-depth/--use-rgb)")

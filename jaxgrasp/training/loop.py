@@ -26,9 +26,10 @@ import numpy as np
 import optax
 
 from jaxgrasp import models, transfer
-from jaxgrasp.checkpoint import CheckpointStore
+from jaxgrasp.checkpoint import Checkpoint, CheckpointStore, latest_step, read_checkpoint, set_aside
 from jaxgrasp.data.config import PipelineConfig
 from jaxgrasp.data.pipeline import make_loader
+from jaxgrasp.frames import input_spec_from_config
 from jaxgrasp.training.config import TrainConfig
 from jaxgrasp.training.data import dataset_and_split
 from jaxgrasp.training.evaluate import decode_distance, evaluate
@@ -100,8 +101,11 @@ def build_model(config: TrainConfig, init_network: dict | None = None) -> models
 
 
 # ------------------------------------------------------------------------------------------------- loop
-def fit(config: TrainConfig, *, say=print) -> RunResult:
-    """Train per `config`; returns where everything went and the final metrics."""
+def fit(config: TrainConfig, *, say=print, init: Checkpoint | None = None) -> RunResult:
+    """Train per `config`; returns where everything went and the final metrics.
+
+    `init`: the `config.init` checkpoint when the caller has read it already (`train.finetune` reads it for
+    its defaults), so that a run opens it once."""
     config.validate()
     start = time.perf_counter()
     reader, split = dataset_and_split(config, say=say)
@@ -111,14 +115,19 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
     if config.batch_size % n_dev:
         raise ValueError(f"--batch-size {config.batch_size} does not split over {n_dev} devices")
 
-    resuming = config.resume and _latest_step(config.ckpt_dir) is not None
+    resuming = config.resume and latest_step(config.ckpt_dir) is not None
     if not resuming:
-        _set_aside_previous_run(config, say)
-    model = build_model(config, transfer.read_network(config.init) if config.init else None)
-    spec = models.describe(model)
+        for old, new in set_aside(config.ckpt_dir, config.log_dir):
+            say(f"{old} held an earlier run: moved it to {new} (--resume continues a run instead)")
+    if config.init and init is None:  # a resumed run restores its own variables below
+        init = read_checkpoint(config.init, variables=not resuming)
+    model = build_model(config, init.network if init else None)
+    network = models.describe(model)
+    input_spec, _ = input_spec_from_config(dataclasses.asdict(config))
     variables = models.init_variables(model, jax.random.key(config.seed), (config.input_size, config.input_size))
-    if config.init and not resuming:  # a resumed run restores its own variables below
-        variables, report = transfer.load_pretrained(config.init, variables, dont_load=config.reinit)
+    if init and not resuming:
+        variables, report = transfer.load_pretrained(init.variables, variables, dont_load=config.reinit,
+                                                     source=config.init)
         say(report.summary())
     freeze = transfer.expand_patterns(config.freeze)
     thaw = config.unfreeze_after is not None
@@ -214,9 +223,9 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
                    **val_metrics, "epoch_seconds": epoch_seconds,
                    "lr": float(_lr_at(config, total_steps, int(state.step)))}
             log.write(row)
-            store.save(int(state.step), variables=jax.device_get(state.variables), network=spec,
+            store.save(int(state.step), variables=jax.device_get(state.variables), network=network,
                        train=jax.device_get(state.train_items()), config=dataclasses.asdict(config),
-                       data={"train_iterator": train_iter.get_state()},
+                       data={"train_iterator": train_iter.get_state()}, input=input_spec.to_dict(),
                        metrics={"val_accuracy": val_metrics["val_accuracy"]})
             say(f"epoch {epoch + 1}/{config.epochs}: train loss {row['train_loss']:.4f}, "
                 f"val loss {row['val_loss']:.4f}, val accuracy {row['val_accuracy']:.3f} "
@@ -238,27 +247,6 @@ def fit(config: TrainConfig, *, say=print) -> RunResult:
 def _lr_at(config: TrainConfig, total_steps: int, step: int) -> float:
     lr = _schedule(config, total_steps)
     return lr(step) if callable(lr) else lr
-
-
-def _set_aside_previous_run(config: TrainConfig, say) -> None:
-    """A fresh run into a directory that holds an earlier one renames that one's checkpoints and logs to
-    '<name>.old-<time>' first: mixing steps of two runs in one directory breaks the later saves (orbax refuses
-    a step that exists) and the best-step choice, and deleting finished work is not ours to do."""
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    for path in (config.ckpt_dir, config.log_dir):
-        if path.exists() and any(path.iterdir()):
-            aside, n = path.with_name(f"{path.name}.old-{stamp}"), 1
-            while aside.exists():  # two runs in one second
-                aside, n = path.with_name(f"{path.name}.old-{stamp}-{n}"), n + 1
-            path.rename(aside)
-            say(f"{path} held an earlier run: moved it to {aside} (--resume continues a run instead)")
-
-
-def _latest_step(ckpt_dir: pathlib.Path) -> int | None:
-    if not ckpt_dir.is_dir():
-        return None
-    with CheckpointStore(ckpt_dir, read_only=True) as store:
-        return store.latest_step()
 
 
 def _progress(config: TrainConfig, epoch: int):
