@@ -1,16 +1,11 @@
-"""Transfer learning as pure functions on variable trees: path patterns, loading a pretrained checkpoint into a
-fresh init, freeze labels and the optimiser that honours them.
+"""Transfer learning as pure functions on variable trees: patterns and presets, loading pretrained leaves into a
+fresh init, and freezing; ``plan`` takes every transfer decision of a run in one call.
 
-Paths. Every leaf of ``{'params': ..., 'batch_stats': ...}`` has a path such as
-``'params/fire2/squeeze/conv/kernel'`` or ``'batch_stats/fire2/squeeze/bn/mean'`` (collection first).
-
-Patterns. A pattern is a Python regular expression. It selects a leaf when it matches, with
-``re.fullmatch``, the leaf's path *inside its collection* ('fire2/squeeze/conv/kernel') or a leading run of
-that path's '/'-separated parts. So ``'fire2'`` selects everything in fire2 (params and statistics) but not
-a 'fire20'; ``'fire[2-5]'`` selects fire2..fire5; ``'.*/bn'`` every BatchNorm; ``'.*/kernel'`` every conv
-kernel; ``'stem/conv/bias'`` one leaf. A pattern that begins with ``params/`` or ``batch_stats/`` is matched
-against the full path instead, so it reaches one collection only (``'batch_stats/.*'``). Anywhere a list of
-patterns is taken, an item may also be the name of a preset:
+Patterns. A pattern is a Python regular expression over parameter paths, selecting a leaf by the rule of
+``jaxgrasp.paths`` (``'fire2'`` selects everything in fire2, params and statistics, but not a 'fire20';
+``'fire[2-5]'`` fire2..fire5; ``'.*/bn'`` every BatchNorm; ``'stem/conv/bias'`` one leaf;
+``'batch_stats/.*'`` one collection only). Anywhere a list of patterns is taken, an item may also be the name
+of a preset:
 
 ==========  ===========================================================================================
 backbone    stem, fire2..fire9, cbam1, cbam2 (what the pretrained feature extractor is)
@@ -21,29 +16,33 @@ none        nothing
 all         everything
 ==========  ===========================================================================================
 
-Loading. ``load_pretrained(checkpoint, target, dont_load=...)`` starts from ``target`` (a fresh init) and
-copies every leaf the checkpoint also has, unless ``dont_load`` selects it; a leaf whose shape differs is
-a ``TransferError`` naming its path unless ``dont_load`` selects it. Target leaves the checkpoint lacks (e.g.
-CBAM and ASPP when the authors' SqueezeNet initialises a cbam-aspp-squeezenet) keep their fresh values and
-are reported as re-initialised; checkpoint leaves the target lacks are reported as left out.
+Loading. ``load_pretrained(pretrained, target, dont_load=...)`` starts from ``target`` (a fresh init) and
+copies every leaf the pretrained tree also has, unless ``dont_load`` selects it; a leaf whose shape differs
+is a ``TransferError`` naming its path unless ``dont_load`` selects it. Target leaves the checkpoint lacks
+(e.g. CBAM and ASPP when the authors' SqueezeNet initialises a cbam-aspp-squeezenet) keep their fresh values
+and are reported as re-initialised; checkpoint leaves the target lacks are reported as left out.
 
-Freezing. ``param_labels`` gives the label tree ('trainable' / 'frozen' / 'thawing') and
-``masked_optimizer`` wraps an optax optimiser in ``optax.multi_transform`` so frozen parameters get exactly
-zero updates and no optimiser state; 'thawing' leaves are frozen (their optimiser state held at its init)
-until the caller switches to the ``thawed=True`` optimiser, which trains them from that fresh state. Both
-have one opt_state structure, so switching and resuming need no surgery on it. Frozen BatchNorm layers must also run on their running
-statistics: ``frozen_batchnorm`` gives the ``frozen_bn`` tuple for the network
-(``model.clone(frozen_bn=...)``).
+Freezing is the optimiser's mask (kauldron's ``partial_updates``). ``param_labels`` labels every parameter
+'trainable', 'frozen' or 'thawing'; ``masked_optimizer`` wraps the optimiser in ``optax.multi_transform`` so
+frozen parameters get exactly zero updates and no optimiser state, and thawing ones get zero updates, with
+their optimiser state held at its init, until the update is called with ``thawed=True``, from which they
+train from that fresh state. One optimiser and one state tree serve the whole run, so the thaw and resuming
+on either side of it need no surgery. ``thawed`` is a static Python flag, not a step count compared on the
+device: while it is False the step never reads the gradients of the frozen part, so XLA does not compute
+them (a traced condition would keep the whole backward pass alive, about three times the frozen step's
+cost). BatchNorm statistics are not parameters: a frozen BatchNorm runs on (and keeps) its running
+statistics through the network's static ``frozen_bn`` (``frozen_batchnorm`` computes it; the loop sets it
+while the freeze lasts).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import os
 import re
 from typing import Any, Iterable, Mapping
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import optax
 
@@ -172,26 +171,13 @@ def trainable_mask(labels: Mapping[str, Any], *, thawed: bool = False) -> dict:
     return jax.tree_util.tree_map(lambda label: label in ok, dict(labels))
 
 
-def hold(inner: optax.GradientTransformation) -> optax.GradientTransformation:
-    """``inner``'s state, initialised and carried unchanged, with zero updates: a thawing group before it
-    thaws (the same state tree as ``inner``, so the optimiser state keeps its structure when it thaws)."""
-
-    def update(updates, state, params=None):
-        del params
-        return jax.tree_util.tree_map(jax.numpy.zeros_like, updates), state
-
-    return optax.GradientTransformation(inner.init, update)
-
-
 def masked_optimizer(tx: optax.GradientTransformation, labels: Mapping[str, Any], *,
-                     thaw_tx: optax.GradientTransformation | None = None, thawed: bool = False
-                     ) -> optax.GradientTransformation:
-    """``tx`` for trainable leaves, exact zeros (and no state) for frozen ones; thawing leaves get
-    ``thaw_tx`` (default ``tx``) when ``thawed``, else zeros while its state is held (``hold``).
+                     thaw_tx: optax.GradientTransformation | None = None) -> optax.GradientTransformation:
+    """``tx`` for trainable leaves, exact zeros (and no state) for frozen ones, and for thawing ones zeros
+    (their state held at its init) until ``update(..., thawed=True)``, then ``thaw_tx`` (default ``tx``)
+    from that fresh state. ``thawed`` is static (module docstring); it defaults to False.
 
-    The thawed and the unthawed optimisers have the same state tree (the thawing group's state is its fresh
-    init until it thaws), so a run switches from one to the other, and resumes in either, with one
-    opt_state. With every leaf trainable it returns ``tx`` itself, so runs without freezing keep their tree.
+    With every leaf trainable it returns ``tx`` itself, so runs without freezing keep their state tree.
     """
     used = set(jax.tree_util.tree_leaves(dict(labels)))
     unknown = used - {TRAINABLE, FROZEN, THAWING}
@@ -199,9 +185,20 @@ def masked_optimizer(tx: optax.GradientTransformation, labels: Mapping[str, Any]
         raise TransferError(f"labels must be {TRAINABLE!r}, {FROZEN!r} or {THAWING!r}, got {sorted(unknown)}")
     if used <= {TRAINABLE}:
         return tx
-    thaw_tx = thaw_tx or tx
-    transforms = {TRAINABLE: tx, FROZEN: optax.set_to_zero(), THAWING: thaw_tx if thawed else hold(thaw_tx)}
+    transforms = {TRAINABLE: tx, FROZEN: optax.set_to_zero(), THAWING: _held_until_thawed(thaw_tx or tx)}
     return optax.multi_transform({k: v for k, v in transforms.items() if k in used}, dict(labels))
+
+
+def _held_until_thawed(inner: optax.GradientTransformation) -> optax.GradientTransformationExtraArgs:
+    """``inner`` once updated with ``thawed=True``; before, zero updates and ``inner``'s state carried as it
+    was initialised (the same state tree, so nothing changes shape at the thaw)."""
+
+    def update(updates, state, params=None, *, thawed: bool = False, **extra_args):
+        if thawed:
+            return inner.update(updates, state, params)
+        return jax.tree_util.tree_map(jnp.zeros_like, updates), state
+
+    return optax.GradientTransformationExtraArgs(inner.init, update)
 
 
 def frozen_batchnorm(variables: Mapping[str, Any], freeze: str | Iterable[str] | None) -> tuple[str, ...]:
@@ -232,54 +229,56 @@ def frozen_batchnorm(variables: Mapping[str, Any], freeze: str | Iterable[str] |
     return tuple(out)
 
 
-# ------------------------------------------------------------------------------------------ inspection
+# ------------------------------------------------------------------------------------------------ plan
 @dataclasses.dataclass(frozen=True)
-class LeafRow:
-    path: str
-    shape: tuple[int, ...]
-    count: int
-    status: str  # trainable | frozen
+class Plan:
+    """Every transfer decision of one run (``plan``)."""
+
+    variables: dict  # the starting variables: the fresh init with the pretrained leaves loaded
+    labels: dict | None  # param_labels, None when nothing is frozen
+    frozen_bn: tuple[str, ...]  # the network's frozen_bn while the freeze lasts
+    report: LoadReport | None  # what was loaded, None without a pretrained tree
+    thaw_epoch: int | None  # the epoch (0-based) from which the frozen part trains too; None: never
+    thaw_step: int | None  # the optimiser step of that epoch's start (where the thawed schedule starts)
+
+    def thawed(self, epoch: int) -> bool:
+        """Whether epoch ``epoch`` (0-based) trains every parameter with every BatchNorm on batch statistics."""
+        return self.labels is None or (self.thaw_epoch is not None and epoch >= self.thaw_epoch)
+
+    def trainable(self, epoch: int) -> dict | None:
+        """The trainable mask of epoch ``epoch`` (None: everything trains)."""
+        return None if self.thawed(epoch) else trainable_mask(self.labels)
+
+    def summary(self) -> list[str]:
+        """Log lines: what was loaded, what is frozen and until when."""
+        lines = [self.report.summary()] if self.report is not None else []
+        if self.labels is not None:
+            flags = jax.tree_util.tree_leaves(trainable_mask(self.labels))
+            lines.append(f"frozen: {flags.count(False)} of {len(flags)} parameter leaves and the BatchNorms of "
+                         f"{', '.join(self.frozen_bn) or 'none'}"
+                         + (f" (until epoch {self.thaw_epoch})" if self.thaw_epoch is not None else ""))
+        return lines
 
 
-def leaf_rows(variables: Mapping[str, Any], freeze: str | Iterable[str] | None = None) -> list[LeafRow]:
-    """One row per leaf: full path, shape, number of scalars, frozen or trainable under ``freeze``."""
-    pats = expand_patterns(freeze)
-    return [LeafRow(p, tuple(np.shape(v)), int(np.prod(np.shape(v))), FROZEN if matches(p, pats) else TRAINABLE)
-            for p, v in flatten(variables).items()]
-
-
-def rows_text(rows: Iterable[LeafRow]) -> str:
-    rows = list(rows)
-    width = max([len("path")] + [len(r.path) for r in rows])
-    lines = [f"{'path':<{width}}  {'shape':<16}  {'count':>8}  status", "-" * (width + 38)]
-    lines += [f"{r.path:<{width}}  {str(r.shape):<16}  {r.count:>8,}  {r.status}" for r in rows]
-    for status in (TRAINABLE, FROZEN):
-        chosen = [r for r in rows if r.status == status]
-        lines.append(f"{status}: {len(chosen)} leaves, {sum(r.count for r in chosen):,} scalars")
-    return "\n".join(lines)
-
-
-def relative_change(before: Mapping[str, Any], after: Mapping[str, Any], depth: int = 2) -> list[dict]:
-    """Per subtree (the first ``depth`` parts of the full path: 'params/fire2'), the relative change
-    ``||after - before|| / ||before||`` over the leaves both trees hold with the same shape (float64)."""
-    a, b = flatten(before), flatten(after)
-    groups: dict[str, list[float]] = {}
-    for path, x in a.items():
-        if path not in b or np.shape(b[path]) != np.shape(x):
-            continue
-        key = "/".join(path.split("/")[:depth])
-        x64, y64 = np.asarray(x, np.float64), np.asarray(b[path], np.float64)
-        acc = groups.setdefault(key, [0.0, 0.0, 0])
-        acc[0] += float(np.sum((y64 - x64) ** 2))
-        acc[1] += float(np.sum(x64 ** 2))
-        acc[2] += 1
-    return [{"subtree": k, "leaves": int(n), "relative_change": float(np.sqrt(d) / max(np.sqrt(s), 1e-12)),
-             "unchanged": d == 0.0} for k, (d, s, n) in groups.items()]
+def plan(config: Any, variables: Mapping[str, Any], pretrained: Mapping[str, Any] | None = None, *,
+         source: str = "the given variables") -> Plan:
+    """The transfer of a run (``config``: a TrainConfig's ``reinit``, ``freeze``, ``unfreeze_after`` and
+    ``batches_per_epoch``) onto the fresh ``variables``: ``pretrained`` (a variables tree, named ``source``)
+    loaded except ``reinit``, the labels and frozen BatchNorms of ``freeze``, and the thaw."""
+    report = None
+    if pretrained is not None:
+        variables, report = load_pretrained(pretrained, variables, dont_load=config.reinit, source=source)
+    freeze = expand_patterns(config.freeze)
+    thaw = config.unfreeze_after is not None and bool(freeze)
+    return Plan(variables=dict(variables),
+                labels=param_labels(variables["params"], freeze, thaw=thaw) if freeze else None,
+                frozen_bn=frozen_batchnorm(variables, freeze) if freeze else (),
+                report=report,
+                thaw_epoch=config.unfreeze_after if thaw else None,
+                thaw_step=config.unfreeze_after * config.batches_per_epoch if thaw else None)
 
 
 __all__ = [
-    "COLLECTIONS", "FROZEN", "LeafRow", "LoadReport", "PRESETS", "THAWING", "TRAINABLE", "TransferError",
-    "expand_patterns", "flatten", "frozen_batchnorm", "leaf_rows", "load_pretrained", "masked_optimizer",
-    "hold", "matches", "param_labels", "read_checkpoint", "read_network", "relative_change", "rows_text", "select",
-    "trainable_mask", "unflatten",
+    "FROZEN", "LoadReport", "PRESETS", "Plan", "THAWING", "TRAINABLE", "TransferError", "expand_patterns",
+    "frozen_batchnorm", "load_pretrained", "masked_optimizer", "param_labels", "plan", "select", "trainable_mask",
 ]

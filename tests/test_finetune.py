@@ -222,6 +222,25 @@ def test_param_tree_notebook_runs_top_to_bottom(command_run, pretrained, monkeyp
     assert "params/fire2" in text and "unchanged" in text  # the per-subtree change: the frozen backbone
 
 
+def test_param_tree_notebook_helpers():
+    """The notebook's own tables (its helpers cell, run here on random trees)."""
+    nbformat = pytest.importorskip("nbformat")
+    nb = nbformat.read(REPO / "notebooks" / "param_tree.ipynb", as_version=4)
+    scope: dict = {}
+    exec(next(c.source for c in nb.cells if "def leaf_rows" in c.source), scope)
+    leaf_rows, rows_text, relative_change = scope["leaf_rows"], scope["rows_text"], scope["relative_change"]
+    model = models.build("squeezenet")
+    before, after = (jax.device_get(models.random_variables(model, 1)) for _ in range(2))
+    after["params"]["conv10"]["kernel"] = after["params"]["conv10"]["kernel"] * 2.0
+    rows = leaf_rows(before, "backbone")
+    assert sum(r.count for r in rows if r.path.startswith("params/")) == 209_176
+    assert {r.status for r in rows if r.path.startswith("params/stem")} == {"frozen"}
+    assert "trainable: " in rows_text(rows)
+    change = {c["subtree"]: c for c in relative_change(before, after)}
+    assert change["params/stem"]["unchanged"] and change["params/stem"]["relative_change"] == 0.0
+    assert not change["params/conv10"]["unchanged"] and 0 < change["params/conv10"]["relative_change"] < 1
+
+
 def test_object_metrics_attribute_each_grasp_to_the_nearest_object():
     from jaxgrasp.grasp import Grasp
     from jaxgrasp.training.evaluate import object_metrics, score_objects

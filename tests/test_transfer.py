@@ -137,14 +137,14 @@ def test_thawing_leaves_stay_put_until_thawed_then_train_from_fresh_state():
     params = {"a": jnp.ones(3), "b": jnp.ones(3)}
     labels = transfer.param_labels(params, "b", thaw=True)
     assert labels == {"a": "trainable", "b": "thawing"}
-    held = transfer.masked_optimizer(optax.adam(0.1), labels)
-    thawed = transfer.masked_optimizer(optax.adam(0.1), labels, thawed=True)
-    state = held.init(params)
-    assert jax.tree_util.tree_structure(state) == jax.tree_util.tree_structure(thawed.init(params))
+    tx = transfer.masked_optimizer(optax.adam(0.1), labels)  # one optimiser across the thaw
+    state = tx.init(params)
+    structure = jax.tree_util.tree_structure(state)
     grads = {"a": jnp.ones(3), "b": jnp.ones(3)}
     seen = []
     for step in range(4):
-        updates, state = (held if step < 2 else thawed).update(grads, state, params)
+        updates, state = tx.update(grads, state, params, thawed=step >= 2)
+        assert jax.tree_util.tree_structure(state) == structure  # the same state tree before and after
         seen.append(float(jnp.abs(updates["b"]).max()))
         assert float(jnp.abs(updates["a"]).max()) == pytest.approx(0.1, rel=1e-3)
     assert seen[:2] == [0.0, 0.0]
@@ -200,13 +200,20 @@ def test_config_checks_patterns_and_unfreeze_after():
     TrainConfig(freeze=("backbone",), reinit=("head", ".*/bn"), unfreeze_after=0).validate()
 
 
-def test_leaf_rows_and_relative_change():
-    before, after = _random("squeezenet", 1), _random("squeezenet", 1)
-    after["params"]["conv10"]["kernel"] = after["params"]["conv10"]["kernel"] * 2.0
-    rows = transfer.leaf_rows(before, "backbone")
-    assert sum(r.count for r in rows if r.path.startswith("params/")) == 209_176
-    assert {r.status for r in rows if r.path.startswith("params/stem")} == {"frozen"}
-    assert "trainable: " in transfer.rows_text(rows)
-    change = {c["subtree"]: c for c in transfer.relative_change(before, after)}
-    assert change["params/stem"]["unchanged"] and change["params/stem"]["relative_change"] == 0.0
-    assert not change["params/conv10"]["unchanged"] and 0 < change["params/conv10"]["relative_change"] < 1
+
+def test_plan_takes_the_transfer_decisions_of_a_run_in_one_call():
+    config = TrainConfig(freeze=("stem", "fire[2-8]"), reinit=("head",), unfreeze_after=1, batches_per_epoch=3)
+    ckpt, fresh = _random("squeezenet", 1), _random("squeezenet", 2)
+    plan = transfer.plan(config, fresh, ckpt, source="pre.ckpt")
+    assert plan.report.source == "pre.ckpt" and _tops(plan.report.not_loaded) == HEAD
+    np.testing.assert_array_equal(plan.variables["params"]["fire9"]["squeeze"]["conv"]["kernel"],
+                                  ckpt["params"]["fire9"]["squeeze"]["conv"]["kernel"])
+    assert plan.frozen_bn == transfer.frozen_batchnorm(fresh, config.freeze)
+    assert set(jax.tree_util.tree_leaves(plan.labels)) == {"trainable", "thawing"}
+    assert (plan.thaw_epoch, plan.thaw_step) == (1, 3) and not plan.thawed(0) and plan.thawed(1)
+    assert plan.trainable(1) is None and plan.trainable(0)["fire9"]["squeeze"]["conv"]["kernel"]
+    assert not plan.trainable(0)["fire8"]["squeeze"]["conv"]["kernel"]
+    assert any(line.startswith("frozen: ") and "(until epoch 1)" in line for line in plan.summary())
+    scratch = transfer.plan(TrainConfig(), fresh)
+    assert scratch.labels is None and scratch.report is None and scratch.frozen_bn == () and scratch.thawed(0)
+    assert scratch.summary() == [] and scratch.variables == fresh

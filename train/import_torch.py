@@ -2,7 +2,7 @@
 
     python -m train.import_torch [--state-dict PATH] [--network squeezenet] [--out checkpoints/squeezenet_authors]
 
-The result opens with ``jaxgrasp.checkpoint.load_network(out)`` (network spec + variables).
+The result opens with ``jaxgrasp.checkpoint.read_checkpoint(out)`` (network and variables).
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"network {report.network['name']} {report.network['options']}: {report.params:,} parameters")
     print(f"torch vs jax on a random {report.check_size}x{report.check_size} input: max |diff| "
           f"{report.max_abs_diff:.2e}")
-    print(f"wrote checkpoint {report.out} (open with jaxgrasp.checkpoint.load_network)")
+    print(f"wrote checkpoint {report.out} (open with jaxgrasp.checkpoint.read_checkpoint)")
     return 0
 
 

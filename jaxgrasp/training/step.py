@@ -8,11 +8,10 @@ equals the single-device one up to float reassociation.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import flax.linen as nn
 import jax
-import jax.numpy as jnp
 import numpy as np
 import optax
 from jax.sharding import Mesh
@@ -29,24 +28,21 @@ def _targets(batch: dict) -> dict:
 
 
 def make_train_step(model: nn.Module, tx: optax.GradientTransformation, mesh: Mesh, *,
-                    loss: Callable = grasp_loss, trainable: Any = None
+                    loss: Callable = grasp_loss, trainable: Any = None, update_args: Mapping[str, Any] | None = None
                     ) -> Callable[[TrainState, dict], tuple[TrainState, dict]]:
     """`train_step(state, batch) -> (state, metrics)`, jitted with the state buffers donated.
 
     `loss(outputs, targets) -> (total, terms)`: `grasp_loss` with its options bound (`TrainConfig.loss_fn`).
 
-    `trainable` (optional, static): a tree of Python bools shaped like the params. False leaves are frozen:
-    their gradients are replaced by zeros before `tx` (so XLA drops the backward pass that only they need),
-    they are returned as they came in, bit for bit, and `grad_norm` covers the trainable leaves only. Pair it
-    with an optimiser that gives them zero updates (`jaxgrasp.transfer.masked_optimizer`) and a model whose
-    `frozen_bn` covers their BatchNorms (`jaxgrasp.transfer.frozen_batchnorm`), which the model, a static
-    part of this closure, applies.
+    Freezing is the optimiser's business (`jaxgrasp.transfer.masked_optimizer` gives frozen parameters exact
+    zero updates, so they come back bit for bit, and XLA drops the gradients nothing reads) and the model's
+    (`frozen_bn`, a static part of this closure). `trainable` (optional, static: a tree of Python bools
+    shaped like the params) only restricts the reported `grad_norm` to the leaves that train.
+    `update_args`: static keyword arguments of `tx.update` (the transfer optimiser's `thawed`); optimisers
+    that take none ignore them.
     """
-
-    def keep(tree_new, tree_old):
-        if trainable is None:
-            return tree_new
-        return jax.tree_util.tree_map(lambda new, old, t: new if t else old, tree_new, tree_old, trainable)
+    tx = optax.with_extra_args_support(tx)
+    update_args = dict(update_args or {})
 
     def train_step(state: TrainState, batch: dict) -> tuple[TrainState, dict]:
         def loss_fn(params):
@@ -56,14 +52,14 @@ def make_train_step(model: nn.Module, tx: optax.GradientTransformation, mesh: Me
             return total, (terms, updates["batch_stats"])
 
         (loss_value, (terms, batch_stats)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
-        if trainable is not None:
-            grads = keep(grads, jax.tree_util.tree_map(jnp.zeros_like, grads))
-        updates, opt_state = tx.update(grads, state.opt_state, state.params)
-        params = keep(optax.apply_updates(state.params, updates), state.params)
-        new_state = state.replace(params=params, batch_stats=batch_stats, opt_state=opt_state,
-                                  step=state.step + 1, rng=jax.random.fold_in(state.rng, state.step))
+        updates, opt_state = tx.update(grads, state.opt_state, state.params, **update_args)
+        new_state = state.replace(params=optax.apply_updates(state.params, updates), batch_stats=batch_stats,
+                                  opt_state=opt_state, step=state.step + 1,
+                                  rng=jax.random.fold_in(state.rng, state.step))
+        trained = grads if trainable is None else [
+            g for g, t in zip(jax.tree_util.tree_leaves(grads), jax.tree_util.tree_leaves(trainable)) if t]
         metrics = {"loss": loss_value, **{f"loss_{k}": v for k, v in terms.items()},
-                   "grad_norm": optax.tree.norm(grads)}
+                   "grad_norm": optax.tree.norm(trained)}
         return new_state, metrics
 
     rep, data = replicated(mesh), batch_sharded(mesh)
