@@ -10,6 +10,7 @@ import pytest
 
 from jaxgrasp.data import CornellReader
 from jaxgrasp.data import synthetic as syn
+from jaxgrasp.data.sample import GraspSample
 from jaxgrasp.grasp import WIDTH_SCALE, rectangles_to_grasps, render_grasp_maps
 
 SHAPE = (480, 640)
@@ -21,6 +22,12 @@ def scenes():
     single = [syn.generate_sample(11, i) for i in range(6)]
     multi = [syn.generate_sample(11, i, multi=True) for i in range(3)]
     return single, multi
+
+
+def _to_sample(scene, name):
+    """The scene as a GraspSample (what CornellReader returns for it, object ids kept in single mode too)."""
+    return GraspSample(name=name, rectangles=scene.rectangles, rgb=scene.rgb, depth=scene.depth,
+                       object_ids=scene.object_ids, negatives=scene.negatives)
 
 
 def _centres(scene):
@@ -46,8 +53,8 @@ def test_scene_arrays_are_cornell_like(scenes):
         assert all(cfg.min_chord_px + cfg.margin_px <= g.width <= cfg.max_opening_px + cfg.margin_px + 1e-6
                    for g in grasps)
     for scene in single:
-        assert scene.num_objects == 1 and set(scene.object_ids) == {0}
-    sample = multi[0].to_sample("x")
+        assert len(scene.families) == 1 and set(scene.object_ids) == {0}
+    sample = _to_sample(multi[0], "x")
     assert sample.name == "x" and sample.rectangles is multi[0].rectangles and sample.shape == SHAPE
 
 
@@ -103,7 +110,7 @@ def test_multi_objects_are_apart_and_all_labelled(scenes):
     lo, hi = cfg.multi_objects
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.min_gap_px - 1,) * 2)
     for scene in multi:
-        n = scene.num_objects
+        n = len(scene.families)
         assert lo <= n <= hi
         assert set(np.unique(scene.labels)) == set(range(n + 1))
         assert set(scene.object_ids.tolist()) == set(range(n))
