@@ -74,7 +74,7 @@ class GraspDetector:
     def from_export(cls, path: str | os.PathLike, **settings) -> "GraspDetector":
         """An export of `python -m train.export` (torch state_dict, TorchScript or ONNX) with the input spec
         its JSON sidecar records. Imports torch (or onnxruntime), never JAX."""
-        from jaxgrasp.export import load_export
+        from jaxgrasp.export_runtime import load_export
 
         exported = load_export(path)
         return cls(predict=exported.predict, spec=InputSpec.from_dict(exported.sidecar["input"]),

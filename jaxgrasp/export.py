@@ -1,20 +1,16 @@
-"""Exports of a checkpoint for a robot without JAX: torch state_dict, TorchScript or ONNX, each written only
-after it reproduces the JAX model.
+"""Exports of a checkpoint for a robot without JAX (the JAX side): torch state_dict, TorchScript or ONNX, each
+written only after it reproduces the JAX model.
 
-Every export is one model file plus a JSON sidecar at ``<file>.json`` that records the network (its spec and
-the torch mirror's constructor fields), the output order and the input spec the training used (channels,
-input_size, crop_size, crop policy, normalisation), so the robot side preprocesses exactly as training did
-(`jaxgrasp.frames`, `jaxgrasp.detect.GraspDetector.from_export`).
+Every export is one model file plus its JSON sidecar (`jaxgrasp.export_runtime`, the side that loads and runs
+exports without JAX, describes both). The parity check runs the *written* file (read back from a temporary
+path through `export_runtime.predictor`: the safetensors/pt weights into a fresh mirror, the TorchScript file
+with ``torch.jit.load``, the ONNX file with onnxruntime when installed) on a sample input (a synthetic scene
+prepared like a camera frame) and compares every output map with the JAX model. Over the tolerance (1e-4)
+nothing is written: the temporary files are removed and `ParityError` says by how much and on which map.
+Otherwise the files are moved into place with ``os.replace`` (atomic on one file system).
 
-The parity check runs the *written* file (read back from a temporary path: the safetensors/pt weights into a
-fresh mirror, the TorchScript file with ``torch.jit.load``, the ONNX file with onnxruntime when installed)
-on a sample input (a synthetic scene prepared like a camera frame) and compares every output map with the
-JAX model. Over the tolerance (1e-4) nothing is
-written: the temporary files are removed and `ParityError` says by how much and on which map. Otherwise the
-files are moved into place with ``os.replace`` (atomic on one file system).
-
-The JAX side is imported inside the functions that need it; `load_export` and everything it calls use torch
-(or onnxruntime) and numpy only, so a robot can load an export without JAX installed.
+torch, safetensors, onnx and onnxruntime are optional here (imported by the writers that need them), so
+`GraspDetector.from_checkpoint` can use `read_for_inference` and `jax_forward` where only JAX is installed.
 """
 
 from __future__ import annotations
@@ -26,20 +22,24 @@ import os
 import pathlib
 import uuid
 import warnings
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
+import jax
 import numpy as np
 
-from jaxgrasp.frames import InputSpec, decode_distance
+from jaxgrasp import models
+from jaxgrasp.checkpoint import read_checkpoint
+from jaxgrasp.data.depth import inpaint_depth
+from jaxgrasp.data.synthetic import generate_sample
+from jaxgrasp.data.transforms import crop_centre, input_image, sample_matrix, warp_image
+from jaxgrasp.decode import decode_distance
+from jaxgrasp.export_runtime import (FORMATS, ONNX_INPUT, SIDECAR_VERSION, SUFFIXES, TORCHSCRIPT_EXTRA, ExportError,
+                                     predictor, sidecar_path, torch_predict)
+from jaxgrasp.frames import InputSpec, checkpoint_input_spec
 from jaxgrasp.grasp import WIDTH_SCALE
 
-FORMATS = ("torch", "torchscript", "onnx")
-SUFFIXES = {"torch": ".safetensors", "torchscript": ".torchscript.pt", "onnx": ".onnx"}
 WEIGHT_SUFFIXES = {".safetensors": "safetensors", ".pt": "pt", ".pth": "pt"}
 TOLERANCE = 1e-4
-SIDECAR_VERSION = 1
-ONNX_INPUT = "image"
-TORCHSCRIPT_EXTRA = "jaxgrasp.json"  # the sidecar, embedded too, so torch.jit.load alone recovers it
 
 # The three lines that load a 'torch' export without JAX (README "On a robot"); {sidecar}/{weights} are paths.
 TORCH_SNIPPET = """\
@@ -54,9 +54,6 @@ TORCHSCRIPT_SNIPPET = 'import torch; net = torch.jit.load("{weights}").eval()'
 ONNX_SNIPPET = ('import onnxruntime; session = onnxruntime.InferenceSession("{weights}")  '
                 '# session.run(None, {{"image": x}})')
 
-
-class ExportError(ValueError):
-    """An export that cannot be written or read (format, path, a missing sidecar or package)."""
 
 
 class ParityError(ExportError):
@@ -78,26 +75,9 @@ class ExportResult:
     snippet: str
 
 
-@dataclasses.dataclass(frozen=True)
-class ExportedModel:
-    """A loaded export: ``predict`` maps an NHWC float32 batch to jaxgrasp's dict of NHWC maps."""
-
-    path: pathlib.Path
-    format: str
-    sidecar: dict
-    predict: Callable[[np.ndarray], dict[str, np.ndarray]]
-
-
-# ------------------------------------------------------------------------------------- JAX side
-
-
 def read_for_inference(directory: str | os.PathLike, step: int | str | None = None):
     """The checkpoint (`jaxgrasp.checkpoint.read_checkpoint`: best step, else latest) with its input spec and
     where that came from, checked against the network's input channels: (checkpoint, spec, spec source)."""
-    from jaxgrasp import models
-    from jaxgrasp.checkpoint import read_checkpoint
-    from jaxgrasp.frames import checkpoint_input_spec
-
     checkpoint = read_checkpoint(directory, step)
     spec, source = checkpoint_input_spec(checkpoint.input, checkpoint.config)
     model = models.build_from_spec(checkpoint.network)
@@ -108,17 +88,13 @@ def read_for_inference(directory: str | os.PathLike, step: int | str | None = No
 
 
 @functools.lru_cache(maxsize=8)
-def _jax_forward(spec_json: str, folded: bool):
-    import jax
-
-    from jaxgrasp import models
-
-    model = models.build_from_spec(json.loads(spec_json)).clone(fold_bn=folded)
+def _jax_forward(network_json: str, folded: bool):
+    model = models.build_from_spec(json.loads(network_json)).clone(fold_bn=folded)
     return jax.jit(lambda v, x: model.apply(v, x, train=False))
 
 
 def jax_forward(network: Mapping[str, Any], *, folded: bool = False):
-    """The jitted eval forward ``(variables, x) -> maps`` of a network spec, one per spec per process.
+    """The jitted eval forward ``(variables, x) -> maps`` of a network description, one per network per process.
     ``folded``: the network without BatchNorms, for variables from ``jaxgrasp.models.fold.fold_batchnorm``."""
     return _jax_forward(json.dumps(network, sort_keys=True), bool(folded))
 
@@ -137,10 +113,6 @@ def sample_input(spec: InputSpec, seed: int = 0) -> np.ndarray:
     """A (1, S, S, C) input for the parity check: synthetic scene ``seed`` (640x480 depth and RGB) cropped and
     normalised with the training transforms, so the network sees values like a real frame's (a trained net
     can answer noise with maps in the thousands, where float32 rounding alone exceeds 1e-4)."""
-    from jaxgrasp.data.depth import inpaint_depth
-    from jaxgrasp.data.synthetic import generate_sample
-    from jaxgrasp.data.transforms import crop_centre, input_image, sample_matrix, warp_image
-
     scene = generate_sample(int(seed), 0)
     matrix = sample_matrix(crop_centre(scene.depth.shape, spec.crop_size), spec.crop_size, spec.input_size)
     size = (spec.input_size, spec.input_size)
@@ -157,17 +129,11 @@ def default_out(ckpt: str | os.PathLike, fmt: str) -> pathlib.Path:
     return ckpt.parent / (stem + SUFFIXES[fmt])
 
 
-def sidecar_path(path: str | os.PathLike) -> pathlib.Path:
-    path = pathlib.Path(path)
-    return path.with_name(path.name + ".json")
-
-
 def export_checkpoint(ckpt: str | os.PathLike, fmt: str = "torch", out: str | os.PathLike | None = None, *,
                       step: int | str | None = None, tolerance: float = TOLERANCE, seed: int = 0) -> ExportResult:
     """Write ``ckpt`` as ``fmt`` ('torch', 'torchscript', 'onnx') to ``out`` (default: `default_out`) and its
     sidecar, after the parity check; see the module docstring. A 'torch' export writes safetensors unless
     ``out`` ends in .pt/.pth."""
-    from jaxgrasp import models
     from jaxgrasp.torch.networks import mirror_fields
 
     if fmt not in FORMATS:
@@ -186,7 +152,8 @@ def export_checkpoint(ckpt: str | os.PathLike, fmt: str = "torch", out: str | os
         "layout": "input (B, C, S, S) float32, channels as 'input.channels' (depth, then R, G, B); outputs NCHW "
                   "in the order of 'outputs'",
         "input": spec.to_dict(), "input_source": source,
-        "decode": {"width_scale": WIDTH_SCALE, "threshold": 0.2, "min_distance": decode_distance(spec)},
+        "decode": {"width_scale": WIDTH_SCALE, "threshold": 0.2,
+                   "min_distance": decode_distance(spec.input_size, spec.crop_size)},
         "checkpoint": str(pathlib.Path(ckpt).absolute()), "step": resolved,
     }
 
@@ -198,7 +165,7 @@ def export_checkpoint(ckpt: str | os.PathLike, fmt: str = "torch", out: str | os
     temps = [_temp_path(out), _temp_path(sidecar_path(out))]
     try:
         checked = _WRITERS[fmt](net, temps[0], sidecar)
-        predict = _predictor(fmt, temps[0], sidecar) if checked is None else _torch_predict(net, names)
+        predict = predictor(fmt, temps[0], sidecar) if checked is None else torch_predict(net, names)
         diff, where = _max_abs_diff(reference, predict(x))
         what = checked or f"the written {fmt} file"
         if not diff <= tolerance:  # also catches NaN
@@ -307,102 +274,3 @@ def _write_onnx(net, path: pathlib.Path, sidecar: dict) -> str | None:
 
 
 _WRITERS = {"torch": _write_torch, "torchscript": _write_torchscript, "onnx": _write_onnx}
-
-
-# ------------------------------------------------------------------------------- loading (no JAX)
-
-
-def _torch_predict(module, names) -> Callable[[np.ndarray], dict[str, np.ndarray]]:
-    import torch
-
-    def predict(x: np.ndarray) -> dict[str, np.ndarray]:
-        inp = torch.from_numpy(np.ascontiguousarray(np.asarray(x, np.float32).transpose(0, 3, 1, 2)))
-        with torch.no_grad():
-            outs = module(inp)
-        return {k: v.numpy().transpose(0, 2, 3, 1) for k, v in zip(names, outs)}
-
-    return predict
-
-
-def _predictor(fmt: str, path: pathlib.Path, sidecar: Mapping[str, Any]) -> Callable[[np.ndarray], dict]:
-    names = list(sidecar["outputs"])
-    if fmt == "torch":
-        import torch
-
-        from jaxgrasp.torch.networks import from_config
-
-        if sidecar["weights"] == "safetensors":
-            from safetensors.torch import load_file
-
-            state = load_file(os.fspath(path))
-        else:
-            state = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
-        net = from_config(sidecar)
-        net.load_state_dict(state, strict=True)
-        return _torch_predict(net.eval(), names)
-    if fmt == "torchscript":
-        import torch
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # torch.jit.load's deprecation notice
-            module = torch.jit.load(os.fspath(path), map_location="cpu")
-        return _torch_predict(module.eval(), names)
-    if fmt == "onnx":
-        try:
-            import onnxruntime
-        except ImportError:
-            raise ExportError(f"{path}: running an ONNX export needs onnxruntime: pip install 'jaxgrasp[onnx]'"
-                              ) from None
-        session = onnxruntime.InferenceSession(os.fspath(path), providers=["CPUExecutionProvider"])
-
-        def predict(x: np.ndarray) -> dict[str, np.ndarray]:
-            inp = np.ascontiguousarray(np.asarray(x, np.float32).transpose(0, 3, 1, 2))
-            outs = session.run(names, {ONNX_INPUT: inp})
-            return {k: v.transpose(0, 2, 3, 1) for k, v in zip(names, outs)}
-
-        return predict
-    raise ExportError(f"{path}: unknown export format {fmt!r}; expected one of {', '.join(FORMATS)}")
-
-
-def read_sidecar(path: str | os.PathLike) -> dict:
-    """The JSON sidecar of an export (``<file>.json``; for TorchScript also the copy inside the file)."""
-    path = pathlib.Path(path)
-    side = sidecar_path(path)
-    if side.is_file():
-        try:
-            data = json.loads(side.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ExportError(f"{side}: unreadable export sidecar ({exc})") from exc
-    else:
-        data = _embedded_sidecar(path)
-        if data is None:
-            raise ExportError(f"{path}: no sidecar {side.name} beside it; it records the network and the input "
-                              f"spec the export needs (write exports with python -m train.export)")
-    if data.get("jaxgrasp_export") != SIDECAR_VERSION or data.get("format") not in FORMATS:
-        raise ExportError(f"{side}: not a jaxgrasp export sidecar of version {SIDECAR_VERSION}")
-    return data
-
-
-def _embedded_sidecar(path: pathlib.Path) -> dict | None:
-    if not path.is_file() or path.suffix == ".onnx":
-        return None
-    try:
-        import torch
-
-        extra = {TORCHSCRIPT_EXTRA: ""}
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            torch.jit.load(os.fspath(path), map_location="cpu", _extra_files=extra)
-        return json.loads(extra[TORCHSCRIPT_EXTRA]) if extra[TORCHSCRIPT_EXTRA] else None
-    except Exception:  # not a TorchScript archive
-        return None
-
-
-def load_export(path: str | os.PathLike) -> ExportedModel:
-    """An export of `export_checkpoint` ready to run: torch (or onnxruntime) and numpy only, no JAX."""
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise ExportError(f"{path}: no such export file (write one with python -m train.export)")
-    sidecar = read_sidecar(path)
-    return ExportedModel(path=path, format=sidecar["format"], sidecar=sidecar,
-                         predict=_predictor(sidecar["format"], path, sidecar))

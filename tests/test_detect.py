@@ -89,6 +89,30 @@ print(json.dumps({{"grasps": grasps_to_json(grasps), "jax_modules": jax, "net": 
     _assert_same_grasps(by_jax, [Grasp(**{k: v for k, v in g.items() if k != "angle_deg"}) for g in result["grasps"]])
 
 
+def test_an_export_runs_where_jax_cannot_be_imported(tiny, jax_detector, scene, tmp_path):
+    """jaxgrasp.export_runtime and GraspDetector.from_export with jax, flax, optax, orbax and grain hidden."""
+    from without_jax import run_without_jax
+
+    ckpt, exported = tiny
+    np.save(tmp_path / "depth.npy", scene.depth)
+    run = run_without_jax(f"""
+import json, numpy as np
+from jaxgrasp.export_runtime import load_export
+from jaxgrasp.detect import GraspDetector, grasps_to_json
+model = load_export({str(exported.path)!r})
+grasps = GraspDetector.from_export({str(exported.path)!r}, threshold=-float("inf")).detect(
+    depth=np.load({str(tmp_path / 'depth.npy')!r}), max_grasps=5)
+print(json.dumps({{"format": model.format, "grasps": grasps_to_json(grasps)}}))
+""")
+    assert run.returncode == 0, run.stderr
+    result = json.loads(run.stdout.splitlines()[-1])
+    assert result["format"] == "torch"
+    from jaxgrasp.grasp import Grasp
+
+    _assert_same_grasps(jax_detector.detect(depth=scene.depth, max_grasps=5),
+                        [Grasp(**{k: v for k, v in g.items() if k != "angle_deg"}) for g in result["grasps"]])
+
+
 def _fake_maps(peak_rc=(20, 40), angle=0.3, width=0.2, size=64):
     """A predict function whose maps hold one quality blob at input pixel `peak_rc` (row, col)."""
     rows, cols = np.mgrid[:size, :size]

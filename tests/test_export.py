@@ -1,4 +1,4 @@
-"""jaxgrasp.export and train.export: each format round-trips through its parity check, a broken export writes
+"""jaxgrasp.export, jaxgrasp.export_runtime and train.export: each format round-trips through its parity check, a broken export writes
 nothing, the sidecar records the training input spec, and the documented torch snippet loads the export."""
 
 import json
@@ -12,7 +12,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from jaxgrasp import export, models  # noqa: E402
+from jaxgrasp import export, export_runtime, models  # noqa: E402
 from jaxgrasp.checkpoint import save_variables  # noqa: E402
 from jaxgrasp.frames import InputSpec, input_spec_from_config  # noqa: E402
 from jaxgrasp.torch.networks import from_config, mirror, mirror_fields  # noqa: E402
@@ -52,31 +52,31 @@ def test_each_format_round_trips_with_parity(tiny_ckpt, torch_export, tmp_path, 
     result = torch_export if (fmt, name) == ("torch", None) else export.export_checkpoint(tiny_ckpt, fmt, out)
     assert result.max_abs_diff < 1e-4
     assert result.checked == f"the written {fmt} file"
-    expected = out or tiny_ckpt.parent / ("tiny" + export.SUFFIXES[fmt])  # default: next to the checkpoint
+    expected = out or tiny_ckpt.parent / ("tiny" + export_runtime.SUFFIXES[fmt])  # default: next to the checkpoint
     assert result.path == expected and expected.is_file()
-    sidecar = json.loads(export.sidecar_path(expected).read_text())
+    sidecar = json.loads(export_runtime.sidecar_path(expected).read_text())
     assert sidecar["input"] == InputSpec(("depth",), 64, 200, "centre").to_dict()
     assert sidecar["input_source"] == "checkpoint config"
     assert sidecar["parity"]["max_abs_diff"] == result.max_abs_diff
     assert sidecar["weights"] == ("pt" if name else "safetensors" if fmt == "torch" else fmt)
     # the written file, loaded again, reproduces the JAX model on another input
     x = export.sample_input(result.input_spec, seed=7)
-    got, ref = export.load_export(expected).predict(x), _jax_maps(x)
+    got, ref = export_runtime.load_export(expected).predict(x), _jax_maps(x)
     assert set(got) == set(ref) == {"quality", "cos", "sin", "width"}
     assert max(float(np.max(np.abs(got[k] - ref[k]))) for k in ref) < 1e-4
     if fmt == "torchscript":  # torch.jit.load alone runs it, without the sidecar (the file embeds a copy)
-        export.sidecar_path(expected).unlink()
+        export_runtime.sidecar_path(expected).unlink()
         with torch.no_grad():
             quality = torch.jit.load(str(expected)).eval()(torch.from_numpy(x.transpose(0, 3, 1, 2)))[0]
         assert float(np.max(np.abs(quality.numpy().transpose(0, 2, 3, 1) - ref["quality"]))) < 1e-4
-        assert export.load_export(expected).sidecar["input"]["crop_size"] == 200
+        assert export_runtime.load_export(expected).sidecar["input"]["crop_size"] == 200
 
 
 def test_broken_export_fails_parity_and_writes_nothing(tiny_ckpt, torch_export, tmp_path, monkeypatch):
     old = tmp_path / "old.safetensors"  # an earlier good export at the path the broken one aims for
     shutil.copy(torch_export.path, old)
-    shutil.copy(torch_export.sidecar, export.sidecar_path(old))
-    before = old.read_bytes(), export.sidecar_path(old).read_text()
+    shutil.copy(torch_export.sidecar, export_runtime.sidecar_path(old))
+    before = old.read_bytes(), export_runtime.sidecar_path(old).read_text()
     honest = export.torch_mirror
 
     def corrupted(network, variables):
@@ -91,7 +91,7 @@ def test_broken_export_fails_parity_and_writes_nothing(tiny_ckpt, torch_export, 
                                                      r"= 0\.5 on output 'quality'"):
             export.export_checkpoint(tiny_ckpt, fmt, out)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.safetensors", "old.safetensors.json"]  # no temps
-    assert (old.read_bytes(), export.sidecar_path(old).read_text()) == before  # the earlier export is untouched
+    assert (old.read_bytes(), export_runtime.sidecar_path(old).read_text()) == before  # the earlier export is untouched
 
 
 def test_input_spec_defaults_are_the_training_defaults():
@@ -125,7 +125,7 @@ def test_rgb_checkpoint_with_a_depth_config_is_refused(tmp_path):
     directory = tmp_path / "rgb.ckpt"
     save_variables(directory, jax.device_get(models.random_variables(models.build_from_spec(rgb), 0)), rgb,
                    config=CONFIG)
-    with pytest.raises(export.ExportError, match="takes 3 input channel.*depth"):
+    with pytest.raises(export_runtime.ExportError, match="takes 3 input channel.*depth"):
         export.export_checkpoint(directory, "torch")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rgb.ckpt"]
 
@@ -178,5 +178,5 @@ def test_onnx_without_onnxruntime_checks_the_exported_module_and_says_so(tiny_ck
     result = export.export_checkpoint(tiny_ckpt, "onnx", tmp_path / "net.onnx")
     assert result.max_abs_diff < 1e-4 and "onnxruntime is not installed" in result.checked
     assert json.loads(result.sidecar.read_text())["parity"]["checked"] == result.checked
-    with pytest.raises(export.ExportError, match=r"needs onnxruntime: pip install 'jaxgrasp\[onnx\]'"):
-        export.load_export(result.path)
+    with pytest.raises(export_runtime.ExportError, match=r"needs onnxruntime: pip install 'jaxgrasp\[onnx\]'"):
+        export_runtime.load_export(result.path)

@@ -50,7 +50,8 @@ def main(argv=None) -> int:
               f"train.import_torch`, then pass --ckpt DIR", file=sys.stderr)
         return 2
     from jaxgrasp.checkpoint import CheckpointError
-    from jaxgrasp.export import ExportError, ParityError, export_checkpoint
+    from jaxgrasp.export import ParityError, export_checkpoint
+    from jaxgrasp.export_runtime import ExportError
 
     try:
         r = export_checkpoint(cfg.ckpt, cfg.format, cfg.out, step=cfg.step, tolerance=cfg.tolerance)

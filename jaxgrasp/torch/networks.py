@@ -15,7 +15,7 @@ which torch refuses in training with batch 1 ("Expected more than 1 value per ch
 
 ``from_config(fields)`` builds a mirror from plain constructor fields (what ``mirror_fields`` returns and an
 export's JSON sidecar stores) without importing JAX: this module needs only torch, numpy and
-``jaxgrasp.architecture``, so a robot can load an export (``jaxgrasp.export``) where JAX is not installed.
+``jaxgrasp.architecture``, so a robot can load an export (``jaxgrasp.export_runtime``) where JAX is not installed.
 """
 
 from __future__ import annotations

@@ -1,0 +1,27 @@
+"""Run Python code in a fresh process where JAX and everything built on it cannot be imported (imported by
+name: pytest puts tests/ on sys.path). The robot side must work there: `jaxgrasp.export_runtime`,
+`jaxgrasp.detect.GraspDetector.from_export`, `jaxgrasp.frames`."""
+
+import pathlib
+import subprocess
+import sys
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+HIDDEN = ("jax", "jaxlib", "flax", "optax", "orbax", "grain", "chex")
+PRELUDE = f"""
+import importlib.abc, sys
+
+class _Hidden(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in {HIDDEN!r}:
+            raise ModuleNotFoundError(f"No module named {{name!r}} (hidden by tests/without_jax.py)", name=name)
+        return None
+
+sys.meta_path.insert(0, _Hidden())
+"""
+
+
+def run_without_jax(code: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    """`python -c PRELUDE + code` from the repository root; stdout and stderr captured as text."""
+    return subprocess.run([sys.executable, "-c", PRELUDE + code], cwd=REPO, capture_output=True, text=True,
+                          timeout=timeout)
