@@ -25,7 +25,7 @@ def output_names(head: str) -> tuple[str, ...]:
 
 
 def default_aspp_channels(placement: str, head_features: int = CONV10_FEATURES) -> int:
-    """Branch width when none is given: conv10's width on conv10's output (4: 592 parameters), 8 on fire9's
-    256 channels (59,640 parameters; three dilated 3x3 convs from 256 channels cost 9 * 256 per output
-    channel each)."""
+    """Branch width when none is given: conv10's width on conv10's output, and 8 on fire9's 256 channels, where
+    each output channel of the three dilated 3x3 branches costs 9 * 256 weights (the parameter counts of both
+    placements: docs/design-notes.md)."""
     return int(head_features) if placement == "conv10" else 8

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from jaxgrasp.grasp import NUM_ANGLE_CLASSES, WIDTH_SCALE, Grasp, class_to_angle
+from jaxgrasp.grasp import NUM_ANGLE_CLASSES, WIDTH_SCALE, Grasp, class_to_angle, plane
 
 Q_SIGMA = 2.0
 ANGLE_SIGMA = 2.0
@@ -36,9 +36,7 @@ TIE_QUANTUM = 2.0**-24  # quality differences below this are ties (see the modul
 
 def _plane(a, name: str) -> np.ndarray:
     """(H, W) float64 from an (H, W) or (H, W, 1) numpy or JAX array."""
-    m = np.asarray(a, dtype=np.float64)
-    if m.ndim == 3 and m.shape[-1] == 1:
-        m = m[..., 0]
+    m = plane(np.asarray(a, dtype=np.float64), 2)
     if m.ndim != 2:
         raise ValueError(f"map '{name}': expected shape (H, W) or (H, W, 1) for one image, got {m.shape}")
     return m

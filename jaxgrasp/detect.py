@@ -19,8 +19,8 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from jaxgrasp.decode import decode_maps
-from jaxgrasp.frames import InputSpec, PreparedFrame, decode_distance, prepare_frame, to_frame
+from jaxgrasp.decode import decode_distance, decode_maps
+from jaxgrasp.frames import InputSpec, PreparedFrame, prepare_frame, to_frame
 from jaxgrasp.grasp import Grasp
 
 Predict = Callable[[np.ndarray], Mapping[str, np.ndarray]]  # (B, S, S, C) float32 -> dict of (B, S, S, k) maps
@@ -61,7 +61,7 @@ class GraspDetector:
         from jaxgrasp.models.fold import fold_batchnorm
 
         checkpoint, spec, _ = read_for_inference(directory, step)
-        _, folded = fold_batchnorm(models.build_from_spec(checkpoint.network), checkpoint.variables)
+        _, folded = fold_batchnorm(models.build_network(checkpoint.network), checkpoint.variables)
         forward = jax_forward(checkpoint.network, folded=True)
 
         def predict(x: np.ndarray) -> dict[str, np.ndarray]:
@@ -79,6 +79,14 @@ class GraspDetector:
         exported = load_export(path)
         return cls(predict=exported.predict, spec=InputSpec.from_dict(exported.sidecar["input"]),
                    source=f"{os.fspath(path)} ({exported.format})", **settings)
+
+    @property
+    def peak_spacing(self) -> int:
+        """The peak spacing decoding uses, in input pixels: `min_distance`, else evaluation's for this input spec
+        (`jaxgrasp.decode.decode_distance`)."""
+        if self.min_distance is not None:
+            return int(self.min_distance)
+        return decode_distance(self.spec.input_size, self.spec.crop_size)
 
     # -- use ---------------------------------------------------------------------------------------------
     def detect(self, depth=None, rgb=None, *, max_grasps: int = 5, depth_scale: float | None = None) -> list[Grasp]:
@@ -99,8 +107,8 @@ class GraspDetector:
         frame = prepare_frame(self.spec, depth, rgb, depth_scale)
         maps = self.predict(frame.image[None])
         one = {k: np.asarray(v)[0] for k, v in maps.items()}
-        distance = decode_distance(self.spec) if self.min_distance is None else int(self.min_distance)
-        in_input = decode_maps(one, max_grasps=int(max_grasps), min_distance=distance, threshold=self.threshold)
+        in_input = decode_maps(one, max_grasps=int(max_grasps), min_distance=self.peak_spacing,
+                               threshold=self.threshold)
         grasps = sorted(to_frame(in_input, frame.matrix), key=lambda g: -g.quality)
         return Detection(grasps=grasps, frame=frame, maps=one)
 
@@ -113,17 +121,17 @@ def grasps_to_json(grasps: list[Grasp]) -> list[dict]:
 
 # ---------------------------------------------------------------------------------------- output
 
-PREDICTED = (255, 40, 40)  # RGB: opening edges of predicted grasps
-JAW = (40, 200, 255)  # RGB: jaw edges
 TRUTH = (40, 220, 40)  # RGB: ground-truth rectangles (synthetic scenes)
 CROP = (255, 220, 0)  # RGB: the square the network saw
 
 
 def draw_detection(image: np.ndarray, detection: Detection, truth: np.ndarray | None = None) -> np.ndarray:
     """Copy of an (H, W, 3) uint8 RGB frame with the crop square, true rectangles (green, when given) and the
-    predicted grasps (opening edges red, jaws cyan; the best one thicker, each labelled with its rank)."""
+    predicted grasps drawn as `jaxgrasp.data.images.draw_rectangles` draws rectangles (opening edges red, jaws
+    cyan; the best one thicker, each labelled with its rank)."""
     import cv2
 
+    from jaxgrasp.data.images import draw_rectangles
     from jaxgrasp.data.transforms import warp_points
     from jaxgrasp.grasp import grasps_to_rectangles
 
@@ -136,10 +144,7 @@ def draw_detection(image: np.ndarray, detection: Detection, truth: np.ndarray | 
         for rect in np.asarray(truth, dtype=np.float64).reshape(-1, 4, 2):
             cv2.polylines(out, [np.round(rect).astype(np.int32)], True, TRUTH, 1, cv2.LINE_AA)
     for rank, (g, rect) in reversed(list(enumerate(zip(detection.grasps, grasps_to_rectangles(detection.grasps))))):
-        p = [tuple(int(round(v)) for v in c) for c in rect]
-        thickness = 2 if rank == 0 else 1
-        for a, b, colour in ((0, 1, PREDICTED), (2, 3, PREDICTED), (1, 2, JAW), (3, 0, JAW)):
-            cv2.line(out, p[a], p[b], colour, thickness, cv2.LINE_AA)
+        out = draw_rectangles(out, rect, thickness=2 if rank == 0 else 1)
         cv2.putText(out, f"{rank + 1}:{g.quality:.2f}", (int(g.x) + 4, int(g.y) - 4), cv2.FONT_HERSHEY_SIMPLEX,
                     0.4, (255, 255, 0), 1, cv2.LINE_AA)
     return out

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp.decode import TIE_QUANTUM
-from jaxgrasp.grasp import NUM_ANGLE_CLASSES, WIDTH_SCALE, Grasp
+from jaxgrasp.grasp import NUM_ANGLE_CLASSES, WIDTH_SCALE, Grasp, plane
 
 Q_SIGMA = 2.0
 ANGLE_SIGMA = 2.0
@@ -95,9 +95,7 @@ def _smooth_at(m: jax.Array, rows: jax.Array, cols: jax.Array, sigma: float) -> 
 
 
 def _planes(maps: dict, name: str, dtype, batch_ndim: int = 3) -> jax.Array:
-    m = jnp.asarray(maps[name])
-    if m.ndim == batch_ndim + 1 and m.shape[-1] == 1:
-        m = m[..., 0]
+    m = plane(jnp.asarray(maps[name]), batch_ndim)
     if m.ndim != batch_ndim:
         raise ValueError(f"decode_device: map '{name}' must be (B, H, W) or (B, H, W, 1), got {tuple(m.shape)}")
     return m.astype(dtype)

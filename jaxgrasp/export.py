@@ -33,8 +33,17 @@ from jaxgrasp.data.depth import inpaint_depth
 from jaxgrasp.data.synthetic import generate_sample
 from jaxgrasp.data.transforms import crop_centre, input_image, sample_matrix, warp_image
 from jaxgrasp.decode import decode_distance
-from jaxgrasp.export_runtime import (FORMATS, ONNX_INPUT, SIDECAR_VERSION, SUFFIXES, TORCHSCRIPT_EXTRA, ExportError,
-                                     predictor, sidecar_path, torch_predict)
+from jaxgrasp.export_runtime import (
+    FORMATS,
+    ONNX_INPUT,
+    SIDECAR_VERSION,
+    SUFFIXES,
+    TORCHSCRIPT_EXTRA,
+    ExportError,
+    predictor,
+    sidecar_path,
+    torch_predict,
+)
 from jaxgrasp.frames import InputSpec, checkpoint_input_spec
 from jaxgrasp.grasp import WIDTH_SCALE
 
@@ -80,7 +89,7 @@ def read_for_inference(directory: str | os.PathLike, step: int | str | None = No
     where that came from, checked against the network's input channels: (checkpoint, spec, spec source)."""
     checkpoint = read_checkpoint(directory, step)
     spec, source = checkpoint_input_spec(checkpoint.input, checkpoint.config)
-    model = models.build_from_spec(checkpoint.network)
+    model = models.build_network(checkpoint.network)
     if model.in_channels != spec.in_channels:
         raise ExportError(f"{directory}: the network takes {model.in_channels} input channel(s), but the input "
                           f"spec of its checkpoint ({source}) is {'+'.join(spec.channels)} ({spec.in_channels})")
@@ -89,7 +98,7 @@ def read_for_inference(directory: str | os.PathLike, step: int | str | None = No
 
 @functools.lru_cache(maxsize=8)
 def _jax_forward(network_json: str, folded: bool):
-    model = models.build_from_spec(json.loads(network_json)).clone(fold_bn=folded)
+    model = models.build_network(json.loads(network_json)).clone(fold_bn=folded)
     return jax.jit(lambda v, x: model.apply(v, x, train=False))
 
 
@@ -140,7 +149,7 @@ def export_checkpoint(ckpt: str | os.PathLike, fmt: str = "torch", out: str | os
         raise ExportError(f"format {fmt!r}: expected one of {', '.join(FORMATS)}")
     checkpoint, spec, source = read_for_inference(ckpt, step)
     network, variables, resolved = checkpoint.network, checkpoint.variables, checkpoint.step
-    model = models.build_from_spec(network)
+    model = models.build_network(network)
     out = pathlib.Path(out).absolute() if out is not None else default_out(ckpt, fmt)
     if out.is_dir():
         out = out / default_out(ckpt, fmt).name

@@ -23,7 +23,6 @@ from jaxgrasp.data.transforms import (
     warp_image,
     warp_points,
 )
-from jaxgrasp.decode import decode_distance as peak_spacing
 from jaxgrasp.grasp import Grasp
 
 NORMALISATION = "ggcnn"  # depth minus its mean clipped to [-1, 1]; rgb / 255 minus its mean (input_image)
@@ -108,11 +107,6 @@ def checkpoint_input_spec(recorded: Mapping[str, Any] | None, config: Mapping[st
     if recorded:
         return InputSpec.from_dict(recorded), "checkpoint input spec"
     return input_spec_from_config(config)
-
-
-def decode_distance(spec: InputSpec) -> int:
-    """The peak spacing evaluation decodes with (`jaxgrasp.decode.decode_distance`), for this input spec."""
-    return peak_spacing(spec.input_size, spec.crop_size)
 
 
 # ----------------------------------------------------------------------------------------- checks

@@ -84,13 +84,15 @@ class Grasp:
 
     def to_rectangle(self) -> np.ndarray:
         """The (4, 2) float64 corners, in GG-CNN's order (see the module docstring)."""
-        return _corners(
-            np.array([self.x]), np.array([self.y]), np.array([self.angle]), np.array([self.width]), np.array([self.length])
-        )[0]
+        return corners(self.x, self.y, self.angle, self.width, self.length)[0]
 
 
-def _corners(x, y, angle, width, length) -> np.ndarray:
-    """(N, 4, 2) corners of N grasps given as arrays of centre, angle, opening width and jaw size."""
+def corners(x, y, angle, width, length) -> np.ndarray:
+    """(N, 4, 2) corners of N grasps given as centres, closing-direction angles (radians), opening widths and
+    jaw sizes (scalars or arrays of N), in GG-CNN's order (the module docstring): p0->p1 runs along the
+    closing direction d = (cos a, -sin a) for the opening width, p1->p2 along n = (sin a, cos a) for the jaw.
+    The readers build their rectangles with it from the formats that store a centre, an angle and two sizes."""
+    x, y, angle, width, length = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (x, y, angle, width, length))
     c, s = np.cos(angle), np.sin(angle)
     dx, dy = width / 2 * c, -width / 2 * s  # half the opening along the closing direction
     nx, ny = length / 2 * s, length / 2 * c  # half the jaw across it
@@ -127,7 +129,7 @@ def grasps_to_rectangles(grasps: Sequence[Grasp]) -> np.ndarray:
     if len(grasps) == 0:
         return np.zeros((0, 4, 2))
     f = np.array([(g.x, g.y, g.angle, g.width, g.length) for g in grasps], dtype=np.float64).T
-    return _corners(*f)
+    return corners(*f)
 
 
 def rectangles_to_grasps(rects) -> list[Grasp]:
@@ -330,6 +332,14 @@ _SHIFT = 8  # fixed-point bits for cv2.fillPoly: sub-pixel corner positions
 MAP_KEYS = ("quality", "cos", "sin", "width", "angle_class")
 
 
+def plane(m, ndim: int):
+    """A single-channel map as `ndim` dimensions, (H, W) for one image or (B, H, W) for a batch: the networks
+    emit them with a trailing channel axis of 1, targets and decoding have none. A map that already has `ndim`
+    dimensions, or several channels (angle logits), comes back as it is. numpy and JAX arrays alike; every
+    consumer of maps (losses, the eval step, both decoders) reads them through here."""
+    return m[..., 0] if m.ndim == ndim + 1 and m.shape[-1] == 1 else m
+
+
 def render_grasp_maps(rectangles, shape, width_scale: float = WIDTH_SCALE) -> dict[str, np.ndarray]:
     """GG-CNN training targets of one image's grasp rectangles (N, 4, 2) at `shape` (H, W).
 
@@ -353,7 +363,7 @@ def render_grasp_maps(rectangles, shape, width_scale: float = WIDTH_SCALE) -> di
         width = np.hypot(e01[:, 0], e01[:, 1])
         length = np.hypot(*(rects[:, 2] - rects[:, 1]).T)
         centre = rects.mean(axis=1)
-        inner = _corners(centre[:, 0], centre[:, 1], angle, width / 3.0, length)
+        inner = corners(centre[:, 0], centre[:, 1], angle, width / 3.0, length)
         lo, hi = inner.min(axis=1), inner.max(axis=1)
         seen = (hi[:, 0] >= -0.5) & (lo[:, 0] <= w - 0.5) & (hi[:, 1] >= -0.5) & (lo[:, 1] <= h - 0.5)
         fixed = np.round(inner * (1 << _SHIFT)).astype(np.int32)

@@ -17,13 +17,14 @@ from jaxgrasp import export  # noqa: E402
 from jaxgrasp.checkpoint import save_variables  # noqa: E402
 from jaxgrasp.data.images import write_depth  # noqa: E402
 from jaxgrasp.data.synthetic import generate_sample  # noqa: E402
+from jaxgrasp.decode import decode_distance  # noqa: E402
 from jaxgrasp.detect import GraspDetector, grasps_to_json  # noqa: E402
 from jaxgrasp.frames import FrameError, InputSpec, read_depth_file  # noqa: E402
-from jaxgrasp.training.evaluate import decode_distance  # noqa: E402
 
 torch.set_num_threads(2)
 REPO = pathlib.Path(__file__).resolve().parents[1]
-from tiny_nets import SPEC, tiny_variables  # noqa: E402
+from tiny_nets import NETWORK, tiny_variables  # noqa: E402
+
 CONFIG = {"use_depth": True, "use_rgb": False, "input_size": 64, "crop_size": 200, "crop": "centre"}
 SCALE = 200 / 64  # frame pixels per input pixel
 ALL_PEAKS = dict(threshold=-math.inf)  # a random net's quality sits near 0: decode its peaks regardless
@@ -35,7 +36,7 @@ ALL_PEAKS = dict(threshold=-math.inf)  # a random net's quality sits near 0: dec
 def tiny(tmp_path_factory):
     """(checkpoint dir, its torch export result)."""
     directory = tmp_path_factory.mktemp("detect") / "tiny.ckpt"
-    save_variables(directory, tiny_variables(), SPEC, config=CONFIG)
+    save_variables(directory, tiny_variables(), NETWORK, config=CONFIG)
     return directory, export.export_checkpoint(directory, "torch")
 
 
@@ -164,7 +165,8 @@ def test_a_known_object_is_found_where_it_is_in_the_frame():
 
 
 def test_peak_spacing_matches_evaluation():
-    from jaxgrasp.frames import decode_distance as frame_distance
+    def frame_distance(spec):  # what the detector decodes with
+        return GraspDetector(predict=None, spec=spec, source="spacing only").peak_spacing
 
     for size, crop in ((64, 200), (128, 300), (300, 300), (96, 250)):
         assert frame_distance(InputSpec(input_size=size, crop_size=crop)) == decode_distance(size, crop)

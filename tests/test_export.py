@@ -1,5 +1,6 @@
-"""jaxgrasp.export, jaxgrasp.export_runtime and train.export: each format round-trips through its parity check, a broken export writes
-nothing, the sidecar records the training input spec, and the documented torch snippet loads the export."""
+"""jaxgrasp.export, jaxgrasp.export_runtime and train.export: each format round-trips through its parity check,
+a broken export writes nothing, the sidecar records the training input spec, and the documented torch snippet
+loads the export."""
 
 import json
 import pathlib
@@ -18,7 +19,8 @@ from jaxgrasp.frames import InputSpec, input_spec_from_config  # noqa: E402
 from jaxgrasp.torch.networks import from_config, mirror, mirror_fields  # noqa: E402
 
 torch.set_num_threads(2)
-from tiny_nets import SPEC, tiny_variables  # noqa: E402
+from tiny_nets import NETWORK, tiny_variables  # noqa: E402
+
 CONFIG = {"use_depth": True, "use_rgb": False, "input_size": 64, "crop_size": 200, "crop": "centre",
           "network": "squeezenet"}
 
@@ -28,7 +30,7 @@ CONFIG = {"use_depth": True, "use_rgb": False, "input_size": 64, "crop_size": 20
 @pytest.fixture(scope="module")
 def tiny_ckpt(tmp_path_factory) -> pathlib.Path:
     directory = tmp_path_factory.mktemp("export") / "tiny.ckpt"
-    save_variables(directory, tiny_variables(), SPEC, config=CONFIG)
+    save_variables(directory, tiny_variables(), NETWORK, config=CONFIG)
     return directory
 
 
@@ -39,7 +41,7 @@ def torch_export(tiny_ckpt) -> export.ExportResult:
 
 
 def _jax_maps(x):
-    return {k: np.asarray(v) for k, v in export.jax_forward(SPEC)(tiny_variables(), x).items()}
+    return {k: np.asarray(v) for k, v in export.jax_forward(NETWORK)(tiny_variables(), x).items()}
 
 
 @pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
@@ -123,7 +125,7 @@ def test_input_spec_defaults_when_the_checkpoint_stores_no_config():
 def test_rgb_checkpoint_with_a_depth_config_is_refused(tmp_path):
     rgb = {"name": "squeezenet", "options": {"in_channels": 3}}
     directory = tmp_path / "rgb.ckpt"
-    save_variables(directory, jax.device_get(models.random_variables(models.build_from_spec(rgb), 0)), rgb,
+    save_variables(directory, jax.device_get(models.random_variables(models.build_network(rgb), 0)), rgb,
                    config=CONFIG)
     with pytest.raises(export_runtime.ExportError, match="takes 3 input channel.*depth"):
         export.export_checkpoint(directory, "torch")

@@ -72,7 +72,8 @@ def test_outputs_are_input_sized_maps_for_any_size(name, in_channels, sizes):
 def test_classification_head_gives_19_logits_instead_of_cos_sin(name):
     model = models.build(name, head="classification")
     shapes, variables = _shapes(model, (67, 67))
-    assert shapes == {"quality": (2, 67, 67, 1), "angle_logits": (2, 67, 67, NUM_ANGLE_CLASSES), "width": (2, 67, 67, 1)}
+    assert shapes == {"quality": (2, 67, 67, 1), "angle_logits": (2, 67, 67, NUM_ANGLE_CLASSES),
+                      "width": (2, 67, 67, 1)}
     assert NUM_ANGLE_CLASSES == 19
     assert variables["params"]["angle_output"]["kernel"].shape == (1, 1, 4, 19)
     assert "cos_output" not in variables["params"] and "sin_output" not in variables["params"]
@@ -107,7 +108,7 @@ def test_describe_is_json_and_rebuilds_the_same_network(name, options):
     spec = json.loads(json.dumps(spec))
     assert models.build(spec["name"], **spec["options"]) == model
     assert models.build(**spec) == model
-    assert models.build_from_spec(spec) == model
+    assert models.build_network(spec) == model
     for key, value in options.items():
         assert spec["options"][key] == value
 

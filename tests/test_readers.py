@@ -9,8 +9,9 @@ import pytest
 
 from jaxgrasp.data import READERS, CornellCropsReader, CornellReader, DataError, JacquardReader, open_dataset
 from jaxgrasp.data.cornell import read_pcd_depth, read_rectangles, write_cornell_sample
-from jaxgrasp.data.crops import box_to_rectangles, read_crop_annotations
+from jaxgrasp.data.crops import read_crop_annotations
 from jaxgrasp.data.jacquard import read_jacquard_grasps
+from jaxgrasp.grasp import corners
 from train import cornell_depth, inspect_data
 
 JACQUARD_ID = "1a2a5a06ce083786581bb5a25b17bed6"
@@ -71,7 +72,7 @@ def test_real_crops(real_data):
         Grasp = None
     for i, name in enumerate(reader.names):
         path = root / "Annotations" / (name + ".txt")
-        lines = [l.split() for l in path.read_text().splitlines() if l.strip()]
+        lines = [line.split() for line in path.read_text().splitlines() if line.strip()]
         s = reader.load(i, rgb=(i < 2))
         assert len(s.rectangles) == len(lines)
         if not lines:
@@ -82,7 +83,7 @@ def test_real_crops(real_data):
         np.testing.assert_allclose(np.linalg.norm(s.rectangles[:, 1] - s.rectangles[:, 0], axis=1), xmax - xmin)
         np.testing.assert_allclose(np.linalg.norm(s.rectangles[:, 2] - s.rectangles[:, 1], axis=1), ymax - ymin)
         np.testing.assert_allclose(s.rectangles.mean(axis=1), np.stack([xmin + xmax, ymin + ymax], 1) / 2)
-        np.testing.assert_array_equal(reader.angle_classes(i), cls.astype(int))
+        np.testing.assert_array_equal(read_crop_annotations(reader.paths(i)["grasps"])[1], cls.astype(int))
         if Grasp is not None:
             assert same_angle([Grasp.from_rectangle(r).angle for r in s.rectangles], theta).all()
     assert reader.names[-1] == "pcd1003r_preprocessed_2" and len(reader[-1].rectangles) == 0
@@ -115,7 +116,7 @@ def test_real_multi_object_label_files(real_data):
     counts = {}
     for path in sorted((real_data / "multi-object-labels").glob("rgb_*_annotations.txt")):
         rects, skipped = read_rectangles(path)
-        lines = [l for l in path.read_text().splitlines() if l.strip()]
+        lines = [line for line in path.read_text().splitlines() if line.strip()]
         assert rects.shape == (len(lines) // 4, 4, 2) and skipped == 0
         counts[path.name] = len(rects)
     assert counts == {"rgb_0000_annotations.txt": 30, "rgb_0001_annotations.txt": 28,
@@ -139,8 +140,8 @@ def test_inspect_data_on_real_cornell(real_data, tmp_path, capsys):
 def test_write_then_read_cornell_sample(tmp_path):
     rng = np.random.default_rng(0)
     rgb, depth = tiny_sample(rng)
-    rects = box_to_rectangles([20, 40], [20, 30], [0.3, -1.2], [18, 12.5], [6, 8])
-    negatives = box_to_rectangles([10], [10], [0.0], [5], [5])
+    rects = corners([20, 40], [20, 30], [0.3, -1.2], [18, 12.5], [6, 8])
+    negatives = corners([10], [10], [0.0], [5], [5])
     written = write_cornell_sample(tmp_path / "a", 7, rgb=rgb, depth=depth, rectangles=rects, negatives=negatives,
                                    object_ids=np.array([3, 5]))
     assert sorted(os.path.basename(p) for p in written.values()) == [
@@ -159,7 +160,7 @@ def test_write_then_read_cornell_sample(tmp_path):
 def test_nan_rectangles_skipped_with_their_ids(tmp_path):
     rng = np.random.default_rng(1)
     rgb, depth = tiny_sample(rng)
-    rects = box_to_rectangles([10, 20, 30], [10, 20, 30], [0, 0.5, 1], [8, 8, 8], [4, 4, 4])
+    rects = corners([10, 20, 30], [10, 20, 30], [0, 0.5, 1], [8, 8, 8], [4, 4, 4])
     rects[1, 2, 0] = np.nan
     write_cornell_sample(tmp_path, 1, rgb=rgb, depth=depth, rectangles=rects, object_ids=np.array([4, 5, 6]))
     s = CornellReader(tmp_path).load(0, rgb=False, depth=False)
@@ -170,7 +171,7 @@ def test_nan_rectangles_skipped_with_their_ids(tmp_path):
 
 
 def test_object_id_count_mismatch(tmp_path):
-    rects = box_to_rectangles([10, 20], [10, 20], [0, 0], [8, 8], [4, 4])
+    rects = corners([10, 20], [10, 20], [0, 0], [8, 8], [4, 4])
     write_cornell_sample(tmp_path, 2, rgb=None, depth=None, rectangles=rects)
     (tmp_path / "pcd0002cpos_ids.txt").write_text("1\n2\n3\n")
     with pytest.raises(DataError, match=r"pcd0002cpos_ids\.txt: 3 object ids, but .*pcd0002cpos\.txt has 2"):
@@ -236,7 +237,8 @@ def test_depth_asked_for_but_missing(tmp_path):
     rgb, _ = tiny_sample(np.random.default_rng(3))
     write_cornell_sample(tmp_path, 4, rgb=rgb, depth=None, rectangles=np.zeros((0, 4, 2)))
     reader = CornellReader(tmp_path)
-    with pytest.raises(DataError, match=r"pcd0004d\.tiff: depth asked for, but neither this file nor the point cloud .*pcd0004\.txt exists"):
+    with pytest.raises(DataError, match=r"pcd0004d\.tiff: depth asked for, but neither this file nor the point "
+                                        r"cloud .*pcd0004\.txt exists"):
         reader[0]
     assert reader.load(0, depth=False).rgb.shape == rgb.shape
     os.remove(tmp_path / "pcd0004r.png")

@@ -141,6 +141,11 @@ def test_rendered_depth_of_planes_reads_their_distance(pb, world):
     assert np.abs(obs.depth[inside] - 0.50).max() < 1e-3
 
 
+def _point_of(camera, x, y, depth):
+    """Base-frame point of pixel (x, y) at z-depth `depth`."""
+    return (camera.T_base_cam @ np.append(camera.intrinsics.deproject(x, y, depth), 1.0))[:3]
+
+
 @pytest.mark.parametrize("centre", [(0.0, 0.0, 0.1), (0.05, -0.03, 0.002), (-0.12, 0.08, 0.05), (0.2, 0.15, 0.0)])
 def test_a_pixel_deprojects_to_the_point_it_shows(pb, world, centre):
     half = (0.01, 0.015, 0.001)
@@ -150,7 +155,7 @@ def test_a_pixel_deprojects_to_the_point_it_shows(pb, world, centre):
     ys, xs = np.nonzero(obs.seg == body)
     u, v = xs.mean(), ys.mean()
     assert np.hypot(*(world.camera.pixel_of(top) - (u, v))) < 0.75
-    back = world.camera.point_of(u, v, float(np.median(obs.depth[obs.seg == body])))
+    back = _point_of(world.camera, u, v, float(np.median(obs.depth[obs.seg == body])))
     assert np.linalg.norm(back - top) < 1e-3
 
 
@@ -252,15 +257,14 @@ def test_sim_dataset_writes_cornell_samples_of_train_objects(pb, tmp_path):
 @pytest.mark.slow
 def test_detector_policy_runs_a_trial(pb, tmp_path):
     """The detector plugs in: a tiny random network's best grasp is executed (its success is not asserted)."""
-    from tiny_nets import SPEC, tiny_variables  # tests/ is on sys.path (pytest's rootdir insertion)
-
     from jaxgrasp.checkpoint import save_variables
     from jaxgrasp.detect import GraspDetector
     from jaxgrasp.sim.benchmark import BenchmarkConfig, run_benchmark
     from jaxgrasp.sim.policies import DetectorPolicy
+    from tiny_nets import NETWORK, tiny_variables  # tests/ is on sys.path (pytest's rootdir insertion)
 
     ckpt = tmp_path / "tiny.ckpt"
-    save_variables(ckpt, tiny_variables(), SPEC,
+    save_variables(ckpt, tiny_variables(), NETWORK,
                    config={"use_depth": True, "use_rgb": False, "input_size": 64, "crop_size": 300, "crop": "centre"})
     policy = DetectorPolicy(GraspDetector.from_checkpoint(ckpt, threshold=-math.inf))
     record = run_benchmark(policy, BenchmarkConfig(trials=1, pictures=0))

@@ -33,7 +33,7 @@ SPECS = {
 
 @functools.lru_cache(maxsize=None)
 def _model(key):
-    return models.build_from_spec(SPECS[key])
+    return models.build_network(SPECS[key])
 
 
 @functools.lru_cache(maxsize=None)

@@ -4,10 +4,9 @@ With no other argument it fine-tunes the --init checkpoint's network on the defa
 (60 synthetic scenes of 3-6 objects, split 7:3 image-wise as in the paper, the split saved in the logs) with
 the backbone frozen up to fire7 (preset 'early': stem, cbam1, fire2-fire7, BatchNorms included), its top
 (fire8, fire9, cbam2) fine-tuned from the checkpoint and the head (conv10, ASPP, output convs)
-re-initialised. The paper freezes the whole backbone (--freeze backbone); letting its top adapt to scenes of
-several objects costs about a quarter more time per step and gained object top-1 over both that and
-training from scratch at the same budget, on each of 3 seeds over scratch (benchmarks/README.md). It then
-writes:
+re-initialised. The paper freezes the whole backbone (--freeze backbone); freezing less lets the backbone's
+top adapt to scenes of several objects, which is why it is the default (the runs that chose it, with their
+times and accuracies: benchmarks/README.md, "Fine-tuning: which layers to freeze"). It then writes:
 
   <outdir>/multi.ckpt                      orbax checkpoints (`checkpoints/` by default)
   <outdir>/multi.logs/metrics.jsonl        per epoch: losses, single-grasp and per-object accuracies
@@ -21,10 +20,11 @@ in metrics.jsonl are measured on it too, so choosing the best epoch by them woul
 set; the command reports the last epoch instead (the checkpoints kept as "best" are still there).
 
 --init takes a checkpoint directory from train.pretrain or train.import_torch (the authors' SqueezeNet);
---init none trains from scratch (nothing frozen or re-initialised). The network and head are the --init checkpoint's unless --network /
---head are given; with another network, the leaves both nets share are loaded and the rest (e.g. CBAM and
-ASPP when starting from the authors' SqueezeNet) is initialised afresh and reported. --freeze, --reinit:
-presets backbone|early|head|none|all or regular expressions over parameter paths (jaxgrasp.transfer);
+--init none trains from scratch (nothing frozen or re-initialised). The network and head are the --init
+checkpoint's unless --network / --head are given; with another network, the leaves both nets share are loaded
+and the rest (e.g. CBAM and ASPP when starting from the authors' SqueezeNet) is initialised afresh and
+reported. --freeze, --reinit: presets backbone|early|head|none|all or regular expressions over parameter paths
+(jaxgrasp.transfer);
 --unfreeze-after N trains the frozen part too from epoch N + 1.
 """
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from jaxgrasp.data.depth import inpaint_depth
 from jaxgrasp.data.images import read_depth, read_rgb, write_depth, write_rgb
-from jaxgrasp.data.sample import DataError, GraspSample, empty_rectangles
+from jaxgrasp.data.sample import DataError, GraspSample, empty_rectangles, read_label_rows
 
 CORNELL_SHAPE = (480, 640)
 PCD_MILLIMETRES_PER_METRE = 1000.0
@@ -45,25 +45,8 @@ _PCD_NAME = re.compile(r"pcd\d+\.txt")  # the point cloud, not cpos/cneg/cpos_id
 
 def _parse_rectangle_file(path: str) -> np.ndarray:
     """All rectangles of a 4-lines-per-rectangle file as (N, 4, 2) float64, NaN ones included."""
-    try:
-        with open(path) as f:
-            lines = f.read().splitlines()
-    except OSError as e:
-        raise DataError(f"{path}: cannot read rectangle file ({e.strerror})") from e
-    except UnicodeDecodeError as e:
-        raise DataError(f"{path}: not a text file ({e})") from e
-    points, line_numbers = [], []
-    for number, line in enumerate(lines, start=1):
-        fields = line.split()
-        if not fields:
-            continue  # blank lines (typically trailing) carry nothing
-        if len(fields) != 2:
-            raise DataError(f"{path}: line {number}: expected 2 numbers 'x y', got {len(fields)} fields: {line!r}")
-        try:
-            points.append((float(fields[0]), float(fields[1])))
-        except ValueError:
-            raise DataError(f"{path}: line {number}: non-numeric field in {line!r} (expected 'x y')") from None
-        line_numbers.append(number)
+    rows = read_label_rows(path, "rectangle file", fields=2, expected="2 numbers 'x y'")
+    points, line_numbers = [values for _, _, values in rows], [number for number, _, _ in rows]
     if len(points) % 4:
         start = line_numbers[len(points) - len(points) % 4]
         raise DataError(
@@ -97,20 +80,8 @@ def write_rectangles(path: str | os.PathLike, rectangles: np.ndarray) -> None:
 def read_object_ids(path: str | os.PathLike, count: int, rectangles_path: str) -> np.ndarray:
     """(count,) int64 ids from a `cpos_ids.txt` file; `count` is the rectangle count of `rectangles_path`."""
     path = os.fspath(path)
-    try:
-        with open(path) as f:
-            lines = f.read().splitlines()
-    except OSError as e:
-        raise DataError(f"{path}: cannot read object-id file ({e.strerror})") from e
-    ids = []
-    for number, line in enumerate(lines, start=1):
-        text = line.strip()
-        if not text:
-            continue
-        try:
-            ids.append(int(text))
-        except ValueError:
-            raise DataError(f"{path}: line {number}: expected one integer object id, got {line!r}") from None
+    rows = read_label_rows(path, "object-id file", fields=1, expected="one integer object id", convert=int)
+    ids = [values[0] for _, _, values in rows]
     if len(ids) != count:
         raise DataError(f"{path}: {len(ids)} object ids, but {rectangles_path} has {count} rectangles "
                         "(expected one id per rectangle, in order)")
@@ -160,7 +131,7 @@ def read_pcd_depth(path: str | os.PathLike, shape: tuple[int, int] = CORNELL_SHA
     if missing:
         raise DataError(f"{path}: FIELDS lacks {', '.join(missing)} (expected x y z rgb index)")
     columns = [fields.index(k) for k in ("x", "y", "z", "index")]
-    body = [(n, l) for n, l in enumerate(lines[data_start:], start=data_start + 1) if l.strip()]
+    body = [(n, text) for n, text in enumerate(lines[data_start:], start=data_start + 1) if text.strip()]
     values = np.empty((len(body), len(fields)), dtype=np.float64)
     for row, (number, line) in enumerate(body):
         words = line.split()
@@ -186,11 +157,6 @@ def read_pcd_depth(path: str | os.PathLike, shape: tuple[int, int] = CORNELL_SHA
     ok = np.isfinite(distance)
     depth[index[ok] // width, index[ok] % width] = distance[ok]
     return depth
-
-
-def pcd_path_for(tiff_path: str) -> str:
-    """`.../pcdXXXXd.tiff` -> `.../pcdXXXX.txt`."""
-    return tiff_path[: -len("d.tiff")] + ".txt"
 
 
 # --------------------------------------------------------------------------- reader

@@ -1,5 +1,4 @@
-"""The augmented Cornell crops of Chu et al. 2018 (`Images/*.png`, `Annotations/*.txt`): reader and parser,
-and the box-to-rectangle conversion the crop and Jacquard formats share.
+"""The augmented Cornell crops of Chu et al. 2018 (`Images/*.png`, `Annotations/*.txt`): reader and parser.
 
 Annotation lines are `cls xmin ymin xmax ymax`: the box centre is the grasp centre, xmax - xmin the opening
 width, ymax - ymin the jaw size, and cls in 1..19 the orientation, theta_deg = (cls - 1) * 10 - 90, the angle
@@ -22,7 +21,8 @@ import re
 import numpy as np
 
 from jaxgrasp.data.images import read_rgb
-from jaxgrasp.data.sample import DataError, GraspSample
+from jaxgrasp.data.sample import DataError, GraspSample, read_label_rows
+from jaxgrasp.grasp import corners
 
 CROP_CLASSES = 19  # cls 1..19 <-> -90..+90 degrees in 10-degree steps
 _SOURCE = re.compile(r"pcd(\d+)")
@@ -32,20 +32,6 @@ def source_id(name: str) -> int | None:
     """The source photograph's number of a crop name (`pcd0100r_preprocessed_3` -> 100), None without one."""
     match = _SOURCE.match(name)
     return None if match is None else int(match.group(1))
-
-
-def box_to_rectangles(cx, cy, angle, width, jaw) -> np.ndarray:
-    """(N, 4, 2) corners from centres, closing-direction angles (radians), opening widths and jaw sizes.
-
-    p0->p1 runs along the closing direction d = (cos a, -sin a) (y is down, so a positive angle turns
-    anti-clockwise on screen) and has length `width`; p1->p2 runs along n = (sin a, cos a), length `jaw`.
-    Same corner order as GG-CNN's `Grasp.as_gr`.
-    """
-    cx, cy, angle, width, jaw = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (cx, cy, angle, width, jaw))
-    d = np.stack([np.cos(angle), -np.sin(angle)], axis=-1) * (width / 2)[:, None]
-    n = np.stack([np.sin(angle), np.cos(angle)], axis=-1) * (jaw / 2)[:, None]
-    c = np.stack([cx, cy], axis=-1)
-    return np.stack([c - d - n, c + d - n, c + d + n, c - d + n], axis=1)
 
 
 def class_to_crop_angle(cls) -> np.ndarray:
@@ -60,23 +46,10 @@ def read_crop_annotations(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarr
     or a box with xmax < xmin or ymax < ymin.
     """
     path = os.fspath(path)
-    try:
-        with open(path) as f:
-            lines = f.read().splitlines()
-    except OSError as e:
-        raise DataError(f"{path}: cannot read crop annotation file ({e.strerror})") from e
     rows, classes = [], []
-    for number, line in enumerate(lines, start=1):
+    for number, line, values in read_label_rows(path, "crop annotation file", fields=5,
+                                                expected="'cls xmin ymin xmax ymax'"):
         fields = line.split()
-        if not fields:
-            continue
-        if len(fields) != 5:
-            raise DataError(f"{path}: line {number}: expected 'cls xmin ymin xmax ymax', got {len(fields)} "
-                            f"fields: {line!r}")
-        try:
-            values = [float(v) for v in fields]
-        except ValueError:
-            raise DataError(f"{path}: line {number}: non-numeric field in {line!r}") from None
         cls, xmin, ymin, xmax, ymax = values
         if cls != int(cls) or not 1 <= cls <= CROP_CLASSES:
             raise DataError(f"{path}: line {number}: orientation class {fields[0]!r} is not an integer in "
@@ -90,7 +63,7 @@ def read_crop_annotations(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarr
     if not rows:
         return np.zeros((0, 4, 2), dtype=np.float64), classes
     xmin, ymin, xmax, ymax = np.asarray(rows, dtype=np.float64).T
-    rectangles = box_to_rectangles((xmin + xmax) / 2, (ymin + ymax) / 2, class_to_crop_angle(classes),
+    rectangles = corners((xmin + xmax) / 2, (ymin + ymax) / 2, class_to_crop_angle(classes),
                                    xmax - xmin, ymax - ymin)
     return rectangles, classes
 
@@ -128,10 +101,6 @@ class CornellCropsReader:
     def split_ids(self) -> list[list[int] | None]:
         """Per crop, the object ids an object-wise split groups by: [its source photograph's number]."""
         return [None if (sid := source_id(name)) is None else [sid] for name in self.names]
-
-    def angle_classes(self, i: int) -> np.ndarray:
-        """(N,) orientation classes 1..19 of sample i's rectangles, as annotated."""
-        return read_crop_annotations(self.paths(i)["grasps"])[1]
 
     def load(self, i: int, *, rgb: bool | None = None, depth: bool | None = None) -> GraspSample:
         """Sample i; `rgb`/`depth` override use_rgb/use_depth."""

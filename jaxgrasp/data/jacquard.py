@@ -18,10 +18,10 @@ import os
 
 import numpy as np
 
-from jaxgrasp.data.crops import box_to_rectangles
 from jaxgrasp.data.depth import inpaint_depth
 from jaxgrasp.data.images import read_depth, read_rgb
-from jaxgrasp.data.sample import DataError, GraspSample, empty_rectangles
+from jaxgrasp.data.sample import DataError, GraspSample, empty_rectangles, read_label_rows
+from jaxgrasp.grasp import corners
 
 DEPTH_KINDS = ("perfect", "stereo")
 _SUFFIXES = ("_RGB.png", "_perfect_depth.tiff", "_stereo_depth.tiff", "_grasps.txt")
@@ -30,26 +30,12 @@ _SUFFIXES = ("_RGB.png", "_perfect_depth.tiff", "_stereo_depth.tiff", "_grasps.t
 def read_jacquard_grasps(path: str | os.PathLike) -> np.ndarray:
     """(N, 4, 2) float64 rectangles of a Jacquard `_grasps.txt` file (see the module docstring)."""
     path = os.fspath(path)
-    try:
-        with open(path) as f:
-            lines = f.read().splitlines()
-    except OSError as e:
-        raise DataError(f"{path}: cannot read Jacquard grasp file ({e.strerror})") from e
-    rows = []
-    for number, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        fields = line.strip().split(";")
-        if len(fields) != 5:
-            raise DataError(f"{path}: line {number}: expected 'x;y;theta;w;h', got {len(fields)} fields: {line!r}")
-        try:
-            rows.append([float(v) for v in fields])
-        except ValueError:
-            raise DataError(f"{path}: line {number}: non-numeric field in {line!r}") from None
+    rows = [values for _, _, values in read_label_rows(path, "Jacquard grasp file", fields=5,
+                                                       expected="'x;y;theta;w;h'", sep=";")]
     if not rows:
         return empty_rectangles()
     x, y, theta, w, h = np.asarray(rows, dtype=np.float64).T
-    return box_to_rectangles(x, y, -np.deg2rad(theta), w, h)
+    return corners(x, y, -np.deg2rad(theta), w, h)
 
 
 class JacquardReader:

@@ -1,4 +1,5 @@
-"""The one sample type every reader returns, and the error every reader raises for a bad file."""
+"""The one sample type every reader returns, the error every reader raises for a bad file, and the parser of
+the readers' label lines."""
 
 from __future__ import annotations
 
@@ -45,3 +46,30 @@ class GraspSample:
 def empty_rectangles() -> np.ndarray:
     """A (0, 4, 2) float64 array: the rectangles of a sample without grasps."""
     return np.zeros((0, 4, 2), dtype=np.float64)
+
+
+def read_label_rows(path: str, what: str, *, fields: int, expected: str, sep: str | None = None,
+                    convert=float) -> list[tuple[int, str, list]]:
+    """(line number, line, values) of every non-blank line of a text label file: `fields` values per line, split at
+    `sep` (whitespace by default) and converted with `convert`. Anything else is a DataError naming the
+    file and line: `what` names the file when it cannot be read, `expected` the line's fields ("2 numbers
+    'x y'"). Every reader's label lines go through here, so they fail alike."""
+    try:
+        with open(path) as f:
+            lines = f.read().splitlines()
+    except OSError as e:
+        raise DataError(f"{path}: cannot read {what} ({e.strerror})") from e
+    except UnicodeDecodeError as e:
+        raise DataError(f"{path}: not a text file ({e})") from e
+    rows = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue  # blank lines (typically trailing) carry nothing
+        values = line.strip().split(sep)
+        if len(values) != fields:
+            raise DataError(f"{path}: line {number}: expected {expected}, got {len(values)} fields: {line!r}")
+        try:
+            rows.append((number, line, [convert(v) for v in values]))
+        except ValueError:
+            raise DataError(f"{path}: line {number}: non-numeric field in {line!r} (expected {expected})") from None
+    return rows

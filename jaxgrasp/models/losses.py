@@ -11,12 +11,13 @@
   dominates as quality's zeros do in the MSE.
 
 ``grasp_weight`` > 1 weighs the grasp pixels (target quality > 0; angle class > 0) that much more than the
-background in the angle (cos, sin or class) and width terms, each then a weighted mean (quality stays an unweighted mean). Why: the
-networks predict one value per 8x8 output block, and with every pixel weighed the same a block that is
-partly background learns a width and an angle pulled towards the background's zeros, so at small working
-sizes the grasp decoded at a quality peak comes out too narrow and at a near-background angle. Weighting,
-rather than dropping, the background keeps those terms from swamping the quality map that the four heads
-share through conv10's 4 channels. The authors' and GG-CNN's loss is ``grasp_weight=1``.
+background in the angle (cos, sin or class) and width terms, each then a weighted mean (quality stays an
+unweighted mean). Why: the networks predict one value per 8x8 output block (three 2x2 poolings before the
+heads), and with every pixel weighed the same a block that is partly background learns a width and an angle
+pulled towards the background's zeros, so at small working sizes the grasp decoded at a quality peak comes
+out too narrow and at a near-background angle. Weighting, rather than dropping, the background keeps those
+terms from swamping the quality map, which the heads read from the same conv10 features. The authors' and
+GG-CNN's loss is ``grasp_weight=1``.
 
 Targets are keyed like ``jaxgrasp.grasp.render_grasp_maps`` and may be (B,H,W) or (B,H,W,1).
 Returns ``(total, terms)`` with ``terms`` a dict of the named scalar terms that sum to ``total``.
@@ -30,18 +31,19 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from jaxgrasp.grasp import plane
+
 LOSS_KINDS = ("mse", "smooth_l1")
 
 
-def _like(target: jax.Array, pred: jax.Array, key: str) -> jax.Array:
-    """``target`` as (B,H,W,1) to match a (B,H,W,1) prediction."""
-    target = jnp.asarray(target, pred.dtype)
-    if target.ndim == pred.ndim - 1:
-        target = target[..., None]
-    if target.shape != pred.shape:
-        raise ValueError(f"target {key!r} has shape {tuple(target.shape)}, the prediction {tuple(pred.shape)} "
+def _planes(pred: jax.Array, target: jax.Array, key: str) -> tuple[jax.Array, jax.Array]:
+    """A (B,H,W[,1]) prediction and its target as (B,H,W) planes (``jaxgrasp.grasp.plane``)."""
+    given = jnp.asarray(target, pred.dtype)
+    pred_plane, target_plane = plane(pred, 3), plane(given, 3)
+    if target_plane.shape != pred_plane.shape:
+        raise ValueError(f"target {key!r} has shape {tuple(given.shape)}, the prediction {tuple(pred.shape)} "
                          f"(targets may be (B,H,W) or (B,H,W,1))")
-    return target
+    return pred_plane, target_plane
 
 
 def regression_term(pred: jax.Array, target: jax.Array, kind: str = "mse", weights: jax.Array | None = None
@@ -63,9 +65,7 @@ def regression_term(pred: jax.Array, target: jax.Array, kind: str = "mse", weigh
 
 def angle_class_term(logits: jax.Array, classes: jax.Array, grasp_weight: float = 1.0) -> jax.Array:
     """Per-pixel softmax cross-entropy, weighted mean over pixels (class > 0 pixels weigh ``grasp_weight``)."""
-    classes = jnp.asarray(classes)
-    if classes.ndim == logits.ndim:  # (B,H,W,1)
-        classes = classes[..., 0]
+    classes = plane(jnp.asarray(classes), logits.ndim - 1)
     if classes.shape != logits.shape[:-1]:
         raise ValueError(f"target 'angle_class' has shape {tuple(classes.shape)}, expected {tuple(logits.shape[:-1])} "
                          f"(or with a trailing 1) for logits {tuple(logits.shape)}")
@@ -85,7 +85,7 @@ def grasp_loss(outputs: Mapping[str, jax.Array], targets: Mapping[str, jax.Array
     if grasp_weight != 1.0:
         if "quality" not in targets or "quality" not in outputs:
             raise KeyError("grasp_weight needs the 'quality' target and output")
-        grasp = _like(targets["quality"], outputs["quality"], "quality") > 0
+        grasp = _planes(outputs["quality"], targets["quality"], "quality")[1] > 0
         weights = jnp.where(grasp, jnp.float32(grasp_weight), jnp.float32(1.0))
     classification = "angle_logits" in outputs
     names = ("quality", "angle", "width") if classification else ("quality", "cos", "sin", "width")
@@ -101,6 +101,6 @@ def grasp_loss(outputs: Mapping[str, jax.Array], targets: Mapping[str, jax.Array
         if key not in targets:
             raise KeyError(f"targets lack {key!r}; they hold {sorted(targets)}")
         weighted = weights if key in ("cos", "sin", "width") else None
-        terms[key] = regression_term(outputs[key], _like(targets[key], outputs[key], key), kind, weighted)
+        terms[key] = regression_term(*_planes(outputs[key], targets[key], key), kind, weighted)
     total = sum(terms.values())
     return total, terms

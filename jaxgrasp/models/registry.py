@@ -1,7 +1,10 @@
-"""Network registry: names -> configured ``GraspSqueezeNet``, the JSON spec that rebuilds one, and its init.
+"""Network registry: names -> configured ``GraspSqueezeNet``, the network description that rebuilds one, and its
+init.
 
-A spec is ``{'name': ..., 'options': {...}}`` (what checkpoints store as ``network``); options are JSON-able
-(lists for tuples) and hold every resolved setting, so a spec rebuilds the same net even if defaults change.
+A network description is ``{'name': ..., 'options': {...}}`` (what checkpoints store as ``network``); options
+are JSON-able (lists for tuples) and hold every resolved setting, so a description rebuilds the same net even
+if defaults change. (An "input spec" is something else: what the network was trained on,
+``jaxgrasp.frames.InputSpec``.)
 """
 
 from __future__ import annotations
@@ -76,14 +79,14 @@ def build(name: str, in_channels: int = 1, **options: Any) -> GraspSqueezeNet:
 
 
 def describe(model: GraspSqueezeNet) -> dict[str, Any]:
-    """The JSON spec ``{'name', 'options'}`` that rebuilds ``model`` with ``build(spec['name'], **spec['options'])``."""
+    """The network description ``{'name', 'options'}`` that rebuilds ``model``: ``build(**describe(model))``."""
     if not isinstance(model, GraspSqueezeNet):
         raise TypeError(f"describe expects a GraspSqueezeNet from jaxgrasp.models.build, got {type(model).__name__}")
-    for name, (fixed, allowed) in NETWORKS.items():
-        if all(getattr(model, k) == v for k, v in fixed.items()):
-            break
-    else:
+    found = [(name, allowed) for name, (fixed, allowed) in NETWORKS.items()
+             if all(getattr(model, k) == v for k, v in fixed.items())]
+    if not found:
         raise ValueError(f"no registered network has cbam={model.cbam}, aspp={model.aspp}")
+    name, allowed = found[0]
     options: dict[str, Any] = {"in_channels": model.in_channels}
     for key in allowed:
         value = getattr(model, key)
@@ -95,15 +98,15 @@ def describe(model: GraspSqueezeNet) -> dict[str, Any]:
     return {"name": name, "options": options}
 
 
-def build_from_spec(spec: Mapping[str, Any] | GraspSqueezeNet | str) -> GraspSqueezeNet:
-    """A module from a spec dict (``describe``'s form), a module (returned as is) or a bare network name."""
-    if isinstance(spec, GraspSqueezeNet):
-        return spec
-    if isinstance(spec, str):
-        return build(spec)
-    if not isinstance(spec, Mapping) or "name" not in spec:
-        raise ValueError(f"a network spec is a dict with 'name' and 'options', got {spec!r}")
-    return build(spec["name"], **dict(spec.get("options", {})))
+def build_network(network: Mapping[str, Any] | GraspSqueezeNet | str) -> GraspSqueezeNet:
+    """A module from a network description (``describe``'s dict), a module (returned as is) or a bare name."""
+    if isinstance(network, GraspSqueezeNet):
+        return network
+    if isinstance(network, str):
+        return build(network)
+    if not isinstance(network, Mapping) or "name" not in network:
+        raise ValueError(f"a network description is a dict with 'name' and 'options', got {network!r}")
+    return build(network["name"], **dict(network.get("options", {})))
 
 
 def init_variables(model: nn.Module, rng: jax.Array, input_size: int | tuple[int, int] = (64, 64)) -> dict:

@@ -18,9 +18,9 @@ The authors' state_dict holds nothing beyond these. Its module metadata also lis
 ``stem.2`` (ReLU), ``stem.3`` (max-pool), ``avg``, ``maxpool`` (shared by both pools) and ``upsample``. ``avg``
 (an adaptive average pool in the classification SqueezeNet this code descends from) cannot be in the grasp
 forward: it would make every map constant, while their weights give a sharp quality peak on the object.
-No module follows ``conv10``; without a ReLU there the released weights give near-target backgrounds on the
-Cornell samples (quality ~0.005, width ~0.002), with one their width map goes negative (~-0.013), so the
-mirror applies none.
+No module follows ``conv10``: the released weights were trained without an activation there (with a ReLU
+their width map goes negative on the background; the measurement is in docs/design-notes.md), so neither
+this module nor the torch mirror applies one.
 """
 
 from __future__ import annotations
@@ -31,8 +31,15 @@ import flax.linen as nn
 import jax
 
 # The layer table lives in jaxgrasp.architecture (no JAX), so the torch mirror can be built without JAX.
-from jaxgrasp.architecture import (ASPP_PLACEMENTS, CONV10_FEATURES, FIRES, HEADS, POOL_AFTER,  # noqa: F401
-                                   default_aspp_channels, output_names)
+from jaxgrasp.architecture import (  # noqa: F401
+    ASPP_PLACEMENTS,
+    CONV10_FEATURES,
+    FIRES,
+    HEADS,
+    POOL_AFTER,
+    default_aspp_channels,
+    output_names,
+)
 from jaxgrasp.grasp import NUM_ANGLE_CLASSES  # the paper's 18 ten-degree bins + background (19)
 from jaxgrasp.models.layers import ASPP, CBAM, ConvBN, Fire, max_pool_2x2, upsample_nearest
 from jaxgrasp.paths import path_matched

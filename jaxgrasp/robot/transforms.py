@@ -35,14 +35,6 @@ def as_transform(T, what: str = "transform") -> np.ndarray:
     return M
 
 
-def as_rotation(R, what: str = "rotation") -> np.ndarray:
-    """R as a float64 (3, 3) proper rotation, checked like `as_transform`."""
-    M = np.asarray(R, dtype=np.float64)
-    if M.shape != (3, 3):
-        raise ValueError(f"{what}: expected a 3x3 rotation matrix, got shape {M.shape}")
-    return as_transform(make_transform(M, np.zeros(3)), what)[:3, :3]
-
-
 def make_transform(R, t) -> np.ndarray:
     """4x4 matrix of rotation R (3, 3) and translation t (3,)."""
     T = np.eye(4)

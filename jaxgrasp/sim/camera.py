@@ -100,9 +100,5 @@ class SimCamera:
         p = invert(self.T_base_cam) @ np.append(np.asarray(point_base, dtype=np.float64), 1.0)
         return self.intrinsics.project(p[:3])
 
-    def point_of(self, x: float, y: float, depth: float) -> np.ndarray:
-        """Base-frame point of pixel (x, y) at z-depth `depth`."""
-        return (self.T_base_cam @ np.append(self.intrinsics.deproject(x, y, depth), 1.0))[:3]
-
     def metres_per_pixel(self, depth: float | None = None) -> float:
         return float(self.height if depth is None else depth) / self.intrinsics.fx

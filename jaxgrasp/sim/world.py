@@ -238,10 +238,6 @@ class SimWorld:
         """(2, 3) lower and upper corner of a body's bounding box."""
         return np.array(p.getAABB(body, physicsClientId=self.client))
 
-    def object_pose(self, body: int) -> tuple[np.ndarray, np.ndarray]:
-        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
-        return np.array(pos), np.array(orn)
-
     def centre_pixel(self, body: int) -> np.ndarray | None:
         """(x, y) pixel of the centre of the body's bounding box, or None when the body fell off the table."""
         lo, hi = self.aabb(body)
@@ -298,9 +294,6 @@ class SimWorld:
 
     def gripper_position(self) -> np.ndarray:
         return np.array(p.getBasePositionAndOrientation(self.gripper, physicsClientId=self.client)[0])
-
-    def finger_positions(self) -> np.ndarray:
-        return np.array([p.getJointState(self.gripper, j, physicsClientId=self.client)[0] for j in self.fingers])
 
     def _move(self, start: np.ndarray, end: np.ndarray, orn, guard: bool) -> tuple[np.ndarray, bool, int]:
         """Move the constraint target from start to end at move_speed; with `guard`, stop where the gripper

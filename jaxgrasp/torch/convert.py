@@ -14,10 +14,11 @@ torch (state_dict key)                         flax (variables path)
 
 where ``<m>`` is the module path with each Sequential index 0 read as ``conv`` and 1 as ``bn``
 (``fire2.squeeze.0`` <-> ``fire2/squeeze/conv``) and a ModuleList index joined to the list's name the way
-linen names list members (``aspp.atrous.1.0`` <-> ``aspp/atrous_1/conv``). Values are copied (a transpose for kernels), so a round
-trip is bit-exact on every weight and statistic. ``num_batches_tracked`` is dropped on import and written as
-``num_batches_tracked`` (default 0) on export; it only matters to torch's BN with ``momentum=None``, which
-these nets do not use. Any missing, unexpected or mis-shaped entry is refused with an error naming it.
+linen names list members (``aspp.atrous.1.0`` <-> ``aspp/atrous_1/conv``). Values are copied (a transpose for
+kernels), so a round trip is bit-exact on every weight and statistic. ``num_batches_tracked`` is dropped on
+import and written as ``num_batches_tracked`` (default 0) on export; it only matters to torch's BN with
+``momentum=None``, which these nets do not use. Any missing, unexpected or mis-shaped entry is refused with an
+error naming it.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from jaxgrasp.models.registry import abstract_variables, build_from_spec, describe
+from jaxgrasp.models.registry import abstract_variables, build_network, describe
 from jaxgrasp.paths import COLLECTIONS, flatten, unflatten
 from jaxgrasp.torch.networks import mirror
 
@@ -95,7 +96,7 @@ def _flax_to_torch_value(path: str, value: np.ndarray) -> np.ndarray:
 
 def torch_to_jax(state_dict: Mapping[str, torch.Tensor], network) -> dict:
     """jaxgrasp variables from a torch state_dict of ``network`` (a linen module, spec dict or name)."""
-    model = build_from_spec(network)
+    model = build_network(network)
     net = mirror(model)
     name = describe(model)["name"]
     expected = net.state_dict()
@@ -126,7 +127,7 @@ def torch_to_jax(state_dict: Mapping[str, torch.Tensor], network) -> dict:
 def jax_to_torch(variables: Mapping[str, Any], network, *, num_batches_tracked: int = 0
                  ) -> collections.OrderedDict[str, torch.Tensor]:
     """A state_dict for ``network``'s torch mirror from jaxgrasp variables (``load_state_dict(strict=True)``)."""
-    model = build_from_spec(network)
+    model = build_network(network)
     net = mirror(model)
     name = describe(model)["name"]
     for collection in COLLECTIONS:

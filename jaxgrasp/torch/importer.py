@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgrasp.models.params import count_params
-from jaxgrasp.models.registry import build_from_spec, describe
+from jaxgrasp.models.registry import build_network, describe
 from jaxgrasp.torch.convert import ConversionError, load_state_dict_file, torch_to_jax
 from jaxgrasp.torch.networks import mirror, run_torch
 
@@ -41,7 +41,7 @@ class ImportReport:
 def check_parity(state_dict: Mapping[str, Any], variables: Mapping[str, Any], network, size: int = 64,
                  seed: int = 0) -> float:
     """Largest |torch - jax| over all output maps on one random (1, size, size, C) input, eval mode."""
-    model = build_from_spec(network)
+    model = build_network(network)
     net = mirror(model)
     net.load_state_dict(state_dict, strict=True)
     x = np.random.default_rng(seed).uniform(-1, 1, (1, size, size, model.in_channels)).astype(np.float32)
@@ -52,11 +52,12 @@ def check_parity(state_dict: Mapping[str, Any], variables: Mapping[str, Any], ne
 
 def import_state_dict(state_dict_path: str | os.PathLike, network, out: str | os.PathLike, *,
                       overwrite: bool = False, check_size: int = 64) -> ImportReport:
-    """Convert ``state_dict_path`` for ``network`` (module, spec or name) and write a checkpoint at ``out``."""
+    """Convert ``state_dict_path`` for ``network`` (module, network description or name) and write a checkpoint
+    at ``out``."""
     from jaxgrasp.checkpoint import save_variables  # orbax only when writing
 
-    model = build_from_spec(network)
-    spec = describe(model)
+    model = build_network(network)
+    network_description = describe(model)
     out = pathlib.Path(out).expanduser().absolute()
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out}: already exists; pass overwrite=True (--overwrite) to replace it")
@@ -72,7 +73,8 @@ def import_state_dict(state_dict_path: str | os.PathLike, network, out: str | os
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
-        save_variables(tmp / "ckpt", variables, spec, config={"imported_from": os.fspath(state_dict_path)})
+        save_variables(tmp / "ckpt", variables, network_description,
+                       config={"imported_from": os.fspath(state_dict_path)})
         if out.exists():
             old = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
             os.replace(out, old / out.name)
@@ -82,6 +84,6 @@ def import_state_dict(state_dict_path: str | os.PathLike, network, out: str | os
             os.replace(tmp / "ckpt", out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return ImportReport(state_dict=os.fspath(state_dict_path), out=os.fspath(out), network=spec,
+    return ImportReport(state_dict=os.fspath(state_dict_path), out=os.fspath(out), network=network_description,
                         tensors=len(state), params=count_params(variables["params"]), max_abs_diff=diff,
                         check_size=check_size)

@@ -186,11 +186,11 @@ class GraspSqueezeNetTorchClass(GraspSqueezeNetTorch):
 
 
 def mirror_fields(network: Any) -> dict[str, Any]:
-    """The mirror's constructor fields (JSON-able) for a linen module, spec or name: what ``from_config``
-    takes. Needs JAX (it resolves the spec through ``jaxgrasp.models``)."""
-    from jaxgrasp.models.registry import build_from_spec
+    """The mirror's constructor fields (JSON-able) for a linen module, network description or name: what
+    ``from_config`` takes. Needs JAX (it resolves the description through ``jaxgrasp.models``)."""
+    from jaxgrasp.models.registry import build_network
 
-    model = build_from_spec(network)
+    model = build_network(network)
     return dict(in_channels=int(model.in_channels), head=model.head, cbam=bool(model.cbam),
                 cbam_reduction=int(model.cbam_reduction), aspp=bool(model.aspp),
                 aspp_rates=[int(r) for r in model.aspp_rates], aspp_placement=model.aspp_placement,
@@ -212,7 +212,7 @@ def from_config(config: Mapping[str, Any]) -> GraspSqueezeNetTorch:
 
 
 def mirror(network: Any) -> GraspSqueezeNetTorch:
-    """The torch mirror of a linen module, a spec ``{'name', 'options'}`` or a network name (fresh weights)."""
+    """The torch mirror of a linen module, a network description ``{'name', 'options'}`` or a name (fresh weights)."""
     return from_config(mirror_fields(network))
 
 

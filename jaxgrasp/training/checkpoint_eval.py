@@ -12,10 +12,11 @@ from jaxgrasp import models
 from jaxgrasp.checkpoint import read_checkpoint
 from jaxgrasp.data.config import PipelineConfig
 from jaxgrasp.data.pipeline import make_loader
+from jaxgrasp.decode import decode_distance
 from jaxgrasp.figures import prediction_figure
 from jaxgrasp.training.config import TrainConfig
 from jaxgrasp.training.data import dataset_and_split
-from jaxgrasp.training.evaluate import decode_distance, evaluate
+from jaxgrasp.training.evaluate import evaluate
 from jaxgrasp.training.state import make_mesh
 from jaxgrasp.training.step import make_eval_step, put_batch, put_replicated
 

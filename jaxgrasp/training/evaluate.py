@@ -40,7 +40,7 @@ from typing import Callable, Iterable
 import jax
 import numpy as np
 
-from jaxgrasp.decode import decode_distance, decode_maps, grasp_maps  # noqa: F401 (decode_distance re-exported)
+from jaxgrasp.decode import decode_maps, grasp_maps
 from jaxgrasp.grasp import Grasp, grasp_correct, rectangle_iou, rectangles_to_grasps, wrap_angle
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import optax
 from jax.sharding import Mesh
 
-from jaxgrasp.grasp import MAP_KEYS
+from jaxgrasp.grasp import MAP_KEYS, plane
 from jaxgrasp.models.losses import grasp_loss
 from jaxgrasp.training.state import TrainState, batch_sharded, replicated
 
@@ -66,13 +66,14 @@ def make_train_step(model: nn.Module, tx: optax.GradientTransformation, mesh: Me
     return jax.jit(train_step, in_shardings=(rep, data), out_shardings=(rep, rep), donate_argnums=0)
 
 
-def make_eval_step(model: nn.Module, mesh: Mesh, *, loss: Callable = grasp_loss) -> Callable[[dict, dict], tuple[dict, dict]]:
+def make_eval_step(model: nn.Module, mesh: Mesh, *, loss: Callable = grasp_loss
+                   ) -> Callable[[dict, dict], tuple[dict, dict]]:
     """`eval_step(variables, batch) -> (maps, losses)`: the inference forward plus the same loss terms."""
 
     def eval_step(variables: dict, batch: dict):
         outputs = model.apply(variables, batch["image"], train=False)
         total, terms = loss(outputs, _targets(batch))
-        maps = {k: (v[..., 0] if v.shape[-1] == 1 else v) for k, v in outputs.items()}
+        maps = {k: plane(v, batch["image"].ndim - 1) for k, v in outputs.items()}
         return maps, {"loss": total, **{f"loss_{k}": v for k, v in terms.items()}}
 
     rep, data = replicated(mesh), batch_sharded(mesh)
