@@ -330,11 +330,11 @@ def detect_section(bench: Bench, s: Settings) -> dict:
             variables = bench.variables(out["network"], folded=True)  # as GraspDetector.from_checkpoint runs
             jax = bench.jax
 
-            def predict(x, compiled=compiled):
+            def predict(x, compiled=compiled, variables=variables, jax=jax):
                 return {k: np.asarray(v) for k, v in jax.device_get(compiled(variables, x)).items()}
 
             detector = GraspDetector(predict=predict, spec=spec, source="benchmark (random weights)")
-            times = interleaved({"detect": lambda: detector.detect(depth=depth, max_grasps=s.top_k)},
+            times = interleaved({"detect": lambda detector=detector: detector.detect(depth=depth, max_grasps=s.top_k)},
                                 s.repeats, s.warmup)
             out["rows"].append({"input_size": size, "crop_size": spec.crop_size, **stats_ms(times["detect"])})
     except Exception as exc:  # the detector is new; report rather than lose the other sections

@@ -21,7 +21,8 @@ redoes the selected cells, `--cell NAME` runs only those cells (print the list w
 --work (default checkpoints/paper, ignored by git), not next to the report.
 
 `--quick`: a tiny budget (64 px, 2 epochs x 2 batches, one seed, a dozen scenes) that still writes the whole
-report structure (by default to checkpoints/paper-quick, never over docs/), for tests/test_paper.py. Compiles dominate such a run: a persistent XLA cache in --work
+report structure (by default to checkpoints/paper-quick, never over docs/), for tests/test_paper.py. Compiles
+dominate such a run: a persistent XLA cache in --work
 (or JAX_COMPILATION_CACHE_DIR) lets the seeds and evaluations of one network, and later invocations, reuse them.
 (Lowering XLA's CPU optimisation level compiles faster but made cbam-squeezenet's loss NaN, so it is not used.)
 """
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import pathlib
@@ -505,7 +507,7 @@ def main(argv=None) -> dict | None:
     check_budget(budget, args.quick, paths, force=args.force and not args.cell)
     for data in ("single", "multi"):
         ensure_split(data, budget, paths, force=args.force and not args.cell)
-    say = lambda text: print(text, flush=True)
+    say = functools.partial(print, flush=True)
     rerun = {c.name: rerun_command(c.name, args) for c in CELLS}
     run_cells(cells, budget, paths, force=args.force, say=say, rerun=rerun)
     results, missing = load_results(budget, paths)

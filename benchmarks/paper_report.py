@@ -231,7 +231,8 @@ def protocol(inputs: Inputs, s: dict) -> list[str]:
         "(`results/splits/`, copied into every cell's folder):"),
         f"  - {_split_line('single', inputs.splits['single'])}",
         f"  - {_split_line('multi', inputs.splits['multi'])}",
-        (f"- Training (Table 2, head comparison): one recipe, `train.pretrain`'s defaults ({recipe_text(inputs.recipe)}) "
+        (f"- Training (Table 2, head comparison): one recipe, `train.pretrain`'s defaults "
+         f"({recipe_text(inputs.recipe)}) "
         "with the budget below: "
         f"{b['epochs']} epochs x {b['batches_per_epoch']} batches of {b['batch_size']} at {b['input_size']} px "
         f"({single_imgs} training images per run)."),
@@ -366,7 +367,8 @@ def markdown(inputs: Inputs, s: dict) -> str:
               + (" **Quick smoke run: the numbers are meaningless.**" if inputs.quick else "")],
              protocol(inputs, s), orderings(s["orderings"]), table1(s["table1"]),
              table2(s["table2"], inputs.budget["input_size"],
-                                                   [r for r in s["speed"] if r["head"] == inputs.recipe["head"]]), table3(s["table3"], s["scratch"]),
+                    [r for r in s["speed"] if r["head"] == inputs.recipe["head"]]),
+             table3(s["table3"], s["scratch"]),
              figure12(s["table3"][-1], s["scratch"]), heads(s["head"], s["other_comparisons"]), cells(inputs)]
     return "\n\n".join("\n".join(p) for p in parts) + "\n"
 

@@ -182,9 +182,9 @@ def train_section(s: Settings, child_args: list[str]) -> list[dict]:
 def pipeline_section(s: Settings) -> list[dict]:
     """Images per second of the training loader at each worker count (the first batch, which includes
     starting the workers, is timed apart)."""
+    from jaxgrasp.data.config import PipelineConfig
     from jaxgrasp.data.pipeline import make_loader
     from jaxgrasp.training.config import TrainConfig
-    from jaxgrasp.data.config import PipelineConfig
     from jaxgrasp.training.data import dataset_and_split
 
     rows = []

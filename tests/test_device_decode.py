@@ -11,8 +11,15 @@ from scipy import ndimage
 
 from jaxgrasp.decode import decode_maps
 from jaxgrasp.decode import peak_positions as host_peaks
-from jaxgrasp.device_decode import (_smooth_at, _window_max, decode_batch, decode_device, gaussian_kernel,
-                                    peak_positions, smooth)
+from jaxgrasp.device_decode import (
+    _smooth_at,
+    _window_max,
+    decode_batch,
+    decode_device,
+    gaussian_kernel,
+    peak_positions,
+    smooth,
+)
 from jaxgrasp.grasp import NUM_ANGLE_CLASSES, Grasp, render_grasp_maps
 from jaxgrasp.training.evaluate import score_batch
 
@@ -195,7 +202,8 @@ def test_near_ties_follow_the_tie_rule_in_every_precision():
     (want,) = [decode_maps(one, max_grasps=2, min_distance=5)]
     (exact,) = decode_batch(maps, 2, 5)
     (fast,) = decode_batch(maps, 2, 5, precision="float32")
-    assert [(g.y, g.x) for g in want] == [(g.y, g.x) for g in exact] == [(g.y, g.x) for g in fast] == [(62, 76), (76, 70)]
+    assert ([(g.y, g.x) for g in want] == [(g.y, g.x) for g in exact] == [(g.y, g.x) for g in fast]
+            == [(62, 76), (76, 70)])
     assert decode_device(maps, 2, 5)["quality"].dtype == jnp.float64
     assert decode_device(maps, 2, 5, precision="float32")["quality"].dtype == jnp.float32
     assert jnp.zeros(1).dtype == jnp.float32  # the x64 context does not leak

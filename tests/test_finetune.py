@@ -13,7 +13,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxgrasp import models, paths, transfer
+from jaxgrasp import models, paths
 from jaxgrasp.checkpoint import CheckpointStore, read_checkpoint, save_variables
 from jaxgrasp.data.synthetic import generate_dataset
 from jaxgrasp.training import loop
@@ -46,8 +46,9 @@ def pretrained(tmp_path_factory) -> pathlib.Path:
 
 def _config(root, outdir, **overrides) -> TrainConfig:
     base = dict(dataset="cornell", dataset_path=str(root), network="squeezenet", head="regression", input_size=64,
-                crop_size=200, batch_size=4, epochs=1, batches_per_epoch=3, val_batches=1, lr=3e-3, lr_schedule="constant",
-                split=0.7, top_k=5, outdir=str(outdir), ckpt_name="multi.ckpt", progress=False, seed=1)
+                crop_size=200, batch_size=4, epochs=1, batches_per_epoch=3, val_batches=1, lr=3e-3,
+                lr_schedule="constant", split=0.7, top_k=5, outdir=str(outdir), ckpt_name="multi.ckpt", progress=False,
+                seed=1)
     base.update(overrides)
     return TrainConfig(**base)
 
@@ -113,8 +114,8 @@ def test_unfreeze_after_trains_the_frozen_part_from_then_on(finetuned, pretraine
     _, result = finetuned
     ckpt, epoch1 = _flat(read_checkpoint(pretrained).variables), _flat(read_checkpoint(result.ckpt_dir, 2).variables)
     final = _flat(result.state.variables)
-    np.testing.assert_array_equal(_flat(read_checkpoint(result.ckpt_dir, "latest").variables)["params/stem/conv/kernel"],
-                                  final["params/stem/conv/kernel"])
+    latest = _flat(read_checkpoint(result.ckpt_dir, "latest").variables)
+    np.testing.assert_array_equal(latest["params/stem/conv/kernel"], final["params/stem/conv/kernel"])
     for path, value in final.items():
         assert not np.array_equal(value, epoch1[path]), f"{path} did not move in the unfrozen epoch"
     assert not np.array_equal(final["batch_stats/stem/bn/mean"], ckpt["batch_stats/stem/bn/mean"])
@@ -181,7 +182,8 @@ def test_finetune_defaults_and_network_from_the_init_checkpoint(pretrained):
     from train import finetune
 
     config = finetune.parse_config(["--init", str(pretrained)])
-    assert (config.dataset, config.synthetic_multi, config.synthetic_count, config.split) == ("synthetic", True, 60, 0.7)
+    assert (config.dataset, config.synthetic_multi, config.synthetic_count, config.split) == (
+        "synthetic", True, 60, 0.7)
     assert (config.freeze, config.reinit, config.ckpt_name) == (("early",), ("head",), "multi.ckpt")
     assert (config.network, config.head) == ("squeezenet", "regression")  # the checkpoint's, not the default
     explicit = finetune.parse_config(["--init", str(pretrained), "--network", "cbam-aspp-squeezenet",

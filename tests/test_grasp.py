@@ -75,8 +75,8 @@ def test_grasp_rectangle_grasp_round_trip(g):
 
 @SETTINGS
 @given(coord, coord, angle_in_range, size, size)
-def test_rectangle_grasp_rectangle_round_trip(x, y, theta, w, l):
-    rect = Grasp(x, y, theta, w, l).to_rectangle()
+def test_rectangle_grasp_rectangle_round_trip(x, y, theta, w, jaw):
+    rect = Grasp(x, y, theta, w, jaw).to_rectangle()
     back = Grasp.from_rectangle(rect).to_rectangle()
     np.testing.assert_allclose(back, rect, atol=1e-9)
 

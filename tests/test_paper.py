@@ -15,7 +15,7 @@ import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # benchmarks/ is not an installed package
-from benchmarks import paper, paper_report
+from benchmarks import paper, paper_report  # noqa: E402 (after the sys.path line it needs)
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -71,7 +71,8 @@ def test_single_config_is_pretrain_defaults_scaled_by_the_budget(fake_paths):
     config = paper.run_config(paper.CELL_BY_NAME["single-cbam-squeezenet"], 2, budget, fake_paths)
     defaults = TrainConfig()
     assert (config.epochs, config.batches_per_epoch, config.input_size, config.seed) == (10, 50, 128, 2)
-    assert (config.lr, config.loss, config.rotate, config.batch_size) == (defaults.lr, defaults.loss, defaults.rotate, 4)
+    assert (config.lr, config.loss, config.rotate, config.batch_size) == (defaults.lr, defaults.loss,
+                                                                          defaults.rotate, 4)
     assert config.network == "cbam-squeezenet" and config.init is None and config.synthetic_count == 300
     assert (config.head, config.grasp_weight) == (defaults.head, defaults.grasp_weight)  # the recipe's head
     other = paper.run_config(paper.CELL_BY_NAME[f"single-{paper.ASPP}-{paper.OTHER_HEAD}"], 0, budget, fake_paths)
@@ -158,7 +159,8 @@ def fake_inputs(out: pathlib.Path) -> paper_report.Inputs:
     """Made-up results in which CBAM-ASPP beats SqueezeNet by 10 pp (single) and transfer converges in 2
     epochs against scratch's 5 and ends 20 pp higher."""
     accuracy = {"single-squeezenet": 0.60, "single-cbam-squeezenet": 0.65, f"single-{paper.ASPP}": 0.70,
-                f"single-{paper.ASPP}-{paper.OTHER_HEAD}": 0.50, "multi-squeezenet": 0.40, "multi-cbam-squeezenet": 0.45,
+                f"single-{paper.ASPP}-{paper.OTHER_HEAD}": 0.50, "multi-squeezenet": 0.40,
+                "multi-cbam-squeezenet": 0.45,
                 f"multi-{paper.ASPP}": 0.50, f"multi-{paper.ASPP}-scratch": 0.30}
     fast, slow = [0.3, 0.5, 0.5, 0.5, 0.5], [0.1, 0.2, 0.3, 0.4, 0.5]
     results = {c.name: [_run(c, s, accuracy[c.name] + 0.01 * s, slow if c.init == "none" and c.data == "multi"
@@ -228,7 +230,8 @@ def test_quick_report_end_to_end(tmp_path):
     md = (out / "results.md").read_text()
     # Table 1 from jaxgrasp.models.params: unique and per-call (torchsummary) counts, conv10 at the recipe's 32
     # channels (the authors' 4 give 209,176 for squeezenet; 32 add 256*28 + 28 in conv10 and 4*28 in the heads).
-    for row in ("| squeezenet | regression | 216,484 | 216,484 |", "| cbam-squeezenet | regression | 225,160 | 233,640 |",
+    for row in ("| squeezenet | regression | 216,484 | 216,484 |",
+                "| cbam-squeezenet | regression | 225,160 | 233,640 |",
                 "| cbam-aspp-squeezenet | regression | 260,360 | 268,840 |"):
         assert row in md
     assert "Quick smoke run" in md and "![Figure 12](figures/fig12.png)" in md

@@ -13,13 +13,31 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from jaxgrasp.grasp import Grasp
-from jaxgrasp.robot import (REALSENSE_D435_640X480, CameraGrasp, CameraIntrinsics, HandEyeError, calibrate_hand_eye,
-                            depth_at, grasp_in_base, grasp_pose_in_camera, hand_eye_residuals, invert,
-                            make_transform, matrix_to_quaternion, opencv_hand_eye, pixel_grasp_in_base,
-                            quaternion_to_matrix, transform_error)
+from jaxgrasp.robot import (
+    REALSENSE_D435_640X480,
+    CameraGrasp,
+    CameraIntrinsics,
+    HandEyeError,
+    calibrate_hand_eye,
+    depth_at,
+    grasp_in_base,
+    grasp_pose_in_camera,
+    hand_eye_residuals,
+    invert,
+    make_transform,
+    matrix_to_quaternion,
+    opencv_hand_eye,
+    pixel_grasp_in_base,
+    quaternion_to_matrix,
+    transform_error,
+)
 from jaxgrasp.robot.calibration import load_poses, save_poses
-from jaxgrasp.robot.synthetic import (MODERATE_ROTATION_NOISE_DEG, MODERATE_TRANSLATION_NOISE_MM, PoseSet,
-                                      synthetic_poses)
+from jaxgrasp.robot.synthetic import (
+    MODERATE_ROTATION_NOISE_DEG,
+    MODERATE_TRANSLATION_NOISE_MM,
+    PoseSet,
+    synthetic_poses,
+)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 K = REALSENSE_D435_640X480

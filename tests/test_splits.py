@@ -7,8 +7,7 @@ import pytest
 
 from jaxgrasp.data import CornellReader, DataError
 from jaxgrasp.data.cornell import write_cornell_sample
-from jaxgrasp.data.splits import (Split, image_wise_split, make_split, object_groups, object_wise_split,
-                                  parse_fractions)
+from jaxgrasp.data.splits import Split, image_wise_split, make_split, object_groups, object_wise_split, parse_fractions
 
 NAMES = [f"s{i:03d}" for i in range(40)]
 

@@ -29,8 +29,8 @@ def synthetic_root(tmp_path_factory) -> pathlib.Path:
 
 def _config(root, tmp_path, **overrides) -> TrainConfig:
     base = dict(dataset="cornell", dataset_path=str(root), network="squeezenet", head="regression", input_size=64,
-                crop_size=200, batch_size=4, epochs=2, batches_per_epoch=3, val_batches=1, lr=3e-3, lr_schedule="cosine",
-                warmup_steps=1, outdir=str(tmp_path / "out"), progress=False, seed=1)
+                crop_size=200, batch_size=4, epochs=2, batches_per_epoch=3, val_batches=1, lr=3e-3,
+                lr_schedule="cosine", warmup_steps=1, outdir=str(tmp_path / "out"), progress=False, seed=1)
     base.update(overrides)
     return TrainConfig(**base)
 

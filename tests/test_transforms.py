@@ -7,11 +7,20 @@ import cv2
 import numpy as np
 import pytest
 
-from jaxgrasp.data.depth import normalise_depth
 from jaxgrasp.data.config import PipelineConfig
+from jaxgrasp.data.depth import normalise_depth
 from jaxgrasp.data.sample import GraspSample
-from jaxgrasp.data.transforms import (crop_centre, draw_augmentation, empty_record, region_to_output, rotation,
-                                      sample_matrix, transform_sample, warp_image, warp_points)
+from jaxgrasp.data.transforms import (
+    crop_centre,
+    draw_augmentation,
+    empty_record,
+    region_to_output,
+    rotation,
+    sample_matrix,
+    transform_sample,
+    warp_image,
+    warp_points,
+)
 from jaxgrasp.grasp import Grasp, render_grasp_maps, wrap_angle
 
 H, W = 96, 128

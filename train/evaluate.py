@@ -15,7 +15,8 @@ import pathlib
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--ckpt", default="checkpoints/cornell.ckpt", help="checkpoint directory (default: %(default)s)")
+    parser.add_argument("--ckpt", default="checkpoints/cornell.ckpt",
+                        help="checkpoint directory (default: %(default)s)")
     parser.add_argument("--step", default="best", help="best (default), latest or a step number")
     parser.add_argument("--split", default="val", help="split of the run's data to score: train, val or all")
     parser.add_argument("--dataset", default=None, help="score another data set: cornell, jacquard, cornell-crops")

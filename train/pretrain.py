@@ -19,7 +19,8 @@ def main(argv=None):
     from jaxgrasp.training.loop import fit  # after flag parsing, so --help stays instant
 
     result = fit(config)
-    print(f"done in {result.seconds / 60:.1f} min: final val accuracy {result.metrics.get('val_accuracy', float('nan')):.3f}"
+    final = result.metrics.get("val_accuracy", float("nan"))
+    print(f"done in {result.seconds / 60:.1f} min: final val accuracy {final:.3f}"
           f" (best {result.best_accuracy:.3f} at step {result.best_step}), "
           f"{result.train_images_per_s:.1f} training images/s")
     print(f"checkpoint: {result.ckpt_dir}\ncurves: {result.curves}\nmetrics: {result.log_dir / 'metrics.jsonl'}")

@@ -51,8 +51,8 @@ def parse(argv=None) -> argparse.Namespace:
 def main(argv=None) -> dict:
     args = parse(argv)
     from jaxgrasp.sim.benchmark import BenchmarkConfig, run_benchmark
-    from jaxgrasp.sim.world import GripperConfig
     from jaxgrasp.sim.policies import DetectorPolicy, FingerClearance, OraclePolicy, RandomPolicy
+    from jaxgrasp.sim.world import GripperConfig
 
     if args.oracle:
         policy, note = OraclePolicy(), "oracle (simulator ground truth)"

@@ -33,8 +33,7 @@ import os
 import cv2
 import numpy as np
 
-from jaxgrasp.data.transforms import compose, region_to_output, rotation, scaling, translation, warp_image, \
-    warp_points
+from jaxgrasp.data.transforms import compose, region_to_output, rotation, scaling, translation, warp_image, warp_points
 
 logger = logging.getLogger(__name__)
 
@@ -133,7 +132,7 @@ def expand_sample(sample, rng: np.random.Generator, config: ExpandConfig) -> lis
         shift = tuple(float(v) for v in rng.uniform(-config.max_shift, config.max_shift, 2))
         matrix, box, to_crop = expansion_matrix((h, w), config, angle, shift)
 
-        def keep(r):  # wholly inside the output and inside the crop's real (not replicated) pixels
+        def keep(r, matrix=matrix, to_crop=to_crop):  # wholly inside the output and the crop's real pixels
             return _inside(warp_points(r, matrix), frame_lo, frame_hi) & \
                 _inside(warp_points(r, to_crop), -0.5, config.crop - 0.5)
 

@@ -40,7 +40,8 @@ def parse_fractions(fractions) -> dict[str, float]:
         try:
             fractions = [float(v) for v in fractions.split("/")]
         except ValueError:
-            raise ValueError(f"fractions {fractions!r}: expected numbers separated by '/', e.g. 0.7/0.15/0.15") from None
+            raise ValueError(f"fractions {fractions!r}: expected numbers separated by '/', e.g. 0.7/0.15/0.15"
+                             ) from None
     if isinstance(fractions, Mapping):
         out = {str(k): float(v) for k, v in fractions.items()}
     else:

@@ -33,7 +33,6 @@ from jaxgrasp.data.config import CROP_POLICIES, ROTATE_MODES, PipelineConfig, in
 from jaxgrasp.data.depth import normalise_depth
 from jaxgrasp.grasp import MAP_KEYS, render_grasp_maps
 
-
 # ------------------------------------------------------------------------------------ affine algebra
 
 

@@ -11,13 +11,32 @@ Conventions are in jaxgrasp.robot.camera (pixels, angles, grasp frame) and jaxgr
 (T_a_b maps frame-b points into frame a; quaternions x, y, z, w).
 """
 
-from jaxgrasp.robot.camera import (REALSENSE_D435_640X480, CameraGrasp, CameraIntrinsics, depth_at,
-                                   grasp_pose_in_camera, grasp_rotation)
+from jaxgrasp.robot.camera import (
+    REALSENSE_D435_640X480,
+    CameraGrasp,
+    CameraIntrinsics,
+    depth_at,
+    grasp_pose_in_camera,
+    grasp_rotation,
+)
 from jaxgrasp.robot.chain import RobotGrasp, grasp_in_base, pixel_grasp_in_base
-from jaxgrasp.robot.handeye import (HandEyeError, HandEyeResiduals, calibrate_hand_eye, hand_eye_residuals,
-                                    opencv_hand_eye)
-from jaxgrasp.robot.transforms import (as_transform, invert, make_transform, matrix_to_quaternion, pose_from_json,
-                                       pose_to_json, quaternion_to_matrix, transform_error)
+from jaxgrasp.robot.handeye import (
+    HandEyeError,
+    HandEyeResiduals,
+    calibrate_hand_eye,
+    hand_eye_residuals,
+    opencv_hand_eye,
+)
+from jaxgrasp.robot.transforms import (
+    as_transform,
+    invert,
+    make_transform,
+    matrix_to_quaternion,
+    pose_from_json,
+    pose_to_json,
+    quaternion_to_matrix,
+    transform_error,
+)
 
 __all__ = [
     "REALSENSE_D435_640X480", "CameraGrasp", "CameraIntrinsics", "HandEyeError", "HandEyeResiduals", "RobotGrasp",

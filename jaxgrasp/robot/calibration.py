@@ -25,8 +25,12 @@ import pathlib
 import numpy as np
 
 from jaxgrasp.robot.handeye import HandEyeResiduals, calibrate_hand_eye, hand_eye_residuals, opencv_hand_eye
-from jaxgrasp.robot.synthetic import (MODERATE_ROTATION_NOISE_DEG, MODERATE_TRANSLATION_NOISE_MM, PoseSet,
-                                      synthetic_poses)
+from jaxgrasp.robot.synthetic import (
+    MODERATE_ROTATION_NOISE_DEG,
+    MODERATE_TRANSLATION_NOISE_MM,
+    PoseSet,
+    synthetic_poses,
+)
 from jaxgrasp.robot.transforms import pose_from_json, pose_to_json, transform_error
 
 METHOD = "Park-Martin rotation, QR least-squares translation"

@@ -8,13 +8,20 @@ Only this subpackage imports torch; ``import jaxgrasp.models`` never does.
     state_dict = jaxgrasp.torch.jax_to_torch(variables, model)
 """
 
-try:
-    import torch as _torch  # absolute: the top-level torch, not this package
-except ImportError as exc:  # pragma: no cover - depends on the environment
-    raise ImportError("jaxgrasp.torch needs PyTorch, which is not installed: pip install 'jaxgrasp[torch]'") from exc
+import importlib.util
 
-from jaxgrasp.torch.networks import (GraspSqueezeNetTorch, GraspSqueezeNetTorchClass, build_torch, from_config,
-                                     mirror, mirror_fields, run_torch)
+if importlib.util.find_spec("torch") is None:  # pragma: no cover - depends on the environment
+    raise ImportError("jaxgrasp.torch needs PyTorch, which is not installed: pip install 'jaxgrasp[torch]'")
+
+from jaxgrasp.torch.networks import (
+    GraspSqueezeNetTorch,
+    GraspSqueezeNetTorchClass,
+    build_torch,
+    from_config,
+    mirror,
+    mirror_fields,
+    run_torch,
+)
 
 # The conversion needs JAX; it is imported on first use so that loading an export (``from_config``) does not.
 _CONVERT = ("ConversionError", "jax_to_torch", "key_map", "load_state_dict_file", "torch_to_jax")

@@ -1,1 +1,2 @@
-"""Training: the state pytree, the jit train/eval steps, the one loop (`loop.fit`), evaluation and logs."""
+"""Training: the state pytree and mesh (`state`), the jit train/eval steps (`step`), the optimiser (`optim`), the
+one loop (`loop.fit`), evaluation and logs."""

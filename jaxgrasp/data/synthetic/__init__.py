@@ -12,9 +12,17 @@ Everything a caller needs is importable from here: `generate_sample(seed, i)` is
 """
 
 from jaxgrasp.data.synthetic.config import SceneConfig
-from jaxgrasp.data.synthetic.dataset import (FIRST_NUMBER, GENERATOR_VERSION, METADATA_FILE, dataset_is_current,
-                                             dataset_metadata, generate_dataset, generate_sample, sample_location,
-                                             sample_rng)
+from jaxgrasp.data.synthetic.dataset import (
+    FIRST_NUMBER,
+    GENERATOR_VERSION,
+    METADATA_FILE,
+    dataset_is_current,
+    dataset_metadata,
+    generate_dataset,
+    generate_sample,
+    sample_location,
+    sample_rng,
+)
 from jaxgrasp.data.synthetic.labels import label_grasps
 from jaxgrasp.data.synthetic.scenes import SyntheticScene, render_scene
 from jaxgrasp.data.synthetic.shapes import FAMILIES

@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+
 import cv2
 import numpy as np
+
 
 @dataclasses.dataclass
 class SceneObject:
