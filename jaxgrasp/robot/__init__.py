@@ -26,6 +26,7 @@ from jaxgrasp.robot.handeye import (
     calibrate_hand_eye,
     hand_eye_residuals,
     opencv_hand_eye,
+    opencv_robot_world_hand_eye,
 )
 from jaxgrasp.robot.transforms import (
     as_transform,
@@ -42,5 +43,6 @@ __all__ = [
     "REALSENSE_D435_640X480", "CameraGrasp", "CameraIntrinsics", "HandEyeError", "HandEyeResiduals", "RobotGrasp",
     "as_transform", "calibrate_hand_eye", "depth_at", "grasp_in_base", "grasp_pose_in_camera", "grasp_rotation",
     "hand_eye_residuals", "invert", "make_transform", "matrix_to_quaternion", "opencv_hand_eye",
+    "opencv_robot_world_hand_eye",
     "pixel_grasp_in_base", "pose_from_json", "pose_to_json", "quaternion_to_matrix", "transform_error",
 ]
