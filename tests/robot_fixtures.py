@@ -25,11 +25,11 @@ def tiny_export() -> pathlib.Path:
     net test_detect exports too (so the XLA cache shares its compile)."""
     from jaxgrasp import export
     from jaxgrasp.checkpoint import save_variables
-    from tiny_nets import SPEC, tiny_variables
+    from tiny_nets import NETWORK, tiny_variables
 
     directory = pathlib.Path(tempfile.mkdtemp(prefix="jaxgrasp-robot-"))
     atexit.register(shutil.rmtree, directory, True)
-    save_variables(directory / "tiny.ckpt", tiny_variables(), SPEC, config=CONFIG)
+    save_variables(directory / "tiny.ckpt", tiny_variables(), NETWORK, config=CONFIG)
     return export.export_checkpoint(directory / "tiny.ckpt", "torch").path
 
 

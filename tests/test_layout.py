@@ -5,10 +5,6 @@ import ast
 import pathlib
 import sys
 
-import pytest
-
-from without_jax import run_without_jax
-
 REPO = pathlib.Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "jaxgrasp"
 MAX_LINES = 400
@@ -99,9 +95,4 @@ def test_no_module_over_400_lines():
     assert long == {}
 
 
-@pytest.mark.parametrize("module", ["jaxgrasp.export_runtime", "jaxgrasp.detect", "jaxgrasp.frames",
-                                    "jaxgrasp.robot"])
-def test_the_robot_side_imports_without_jax(module):
-    run = run_without_jax(f"import {module}\ntry:\n    import jax\nexcept ImportError:\n    print('hidden')\n")
-    assert run.returncode == 0, run.stderr
-    assert run.stdout.strip() == "hidden"
+# The robot side without JAX: tests/test_robot_pc.py (every robot module and command, the stack hidden).

@@ -4,24 +4,15 @@ checks the same in a fresh virtual environment with the documented robot install
 
 import json
 import pathlib
-import subprocess
-import sys
 
 import pytest
 from robot_fixtures import REPO, camera_frames, tiny_export
 
-TRAINING_STACK = ("jax", "jaxlib", "flax", "optax", "orbax", "grain", "tensorboardX", "matplotlib", "tqdm")
-ROBOT_MODULES = ["jaxgrasp.detect", "jaxgrasp.frames", "jaxgrasp.decode", "jaxgrasp.export", "jaxgrasp.robot",
+from without_jax import HIDDEN, run_without_jax
+
+ROBOT_MODULES = ["jaxgrasp.detect", "jaxgrasp.frames", "jaxgrasp.decode", "jaxgrasp.export_runtime", "jaxgrasp.robot",
                  "jaxgrasp.camera_grasps", "jaxgrasp.ros", "jaxgrasp.ros.bag", "jaxgrasp.ros.node",
                  "jaxgrasp.realsense", "train.model_args", "train.predict", "train.ros_bag", "train.live"]
-BLOCK = f"""
-import importlib.abc, sys
-class Hidden(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path, target=None):
-        if name.split(".")[0] in {TRAINING_STACK!r}:
-            raise ModuleNotFoundError(f"No module named {{name!r}} (hidden: a robot PC)", name=name)
-sys.meta_path.insert(0, Hidden())
-"""
 
 
 def test_base_dependencies_are_the_robot_side_minimum():
@@ -45,7 +36,7 @@ def test_robot_side_runs_with_the_training_stack_hidden(tmp_path):
 
     np.save(tmp_path / "depth.npy", frames[0][0])
     export = tiny_export()
-    code = BLOCK + f"""
+    code = f"""
 import importlib, json
 for name in {ROBOT_MODULES!r}:
     importlib.import_module(name)
@@ -63,10 +54,10 @@ try:
                             "--out", {str(tmp_path / 'live')!r}])
 except ImportError:
     pass
-loaded = sorted({{m.split(".")[0] for m in sys.modules}} & set({TRAINING_STACK!r}))
+loaded = sorted({{m.split(".")[0] for m in sys.modules}} & set({HIDDEN!r}))
 print(json.dumps({{"rc": rc, "loaded": loaded}}))
 """
-    run = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
+    run = run_without_jax(code, timeout=300)
     assert run.returncode == 0, run.stderr
     result = json.loads(run.stdout.splitlines()[-1])
     assert result["loaded"] == []

@@ -7,7 +7,8 @@ import subprocess
 import sys
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-HIDDEN = ("jax", "jaxlib", "flax", "optax", "orbax", "grain", "chex")
+# The training stack: what the robot install (README "A robot PC without JAX") leaves out.
+HIDDEN = ("jax", "jaxlib", "flax", "optax", "orbax", "grain", "chex", "tensorboardX", "matplotlib", "tqdm")
 PRELUDE = f"""
 import importlib.abc, sys
 
