@@ -1,5 +1,5 @@
-"""The shape of the code base itself: no import loop in jaxgrasp/, no module over 400 lines, and the robot
-side importable where JAX is not installed."""
+"""The shape of the code base itself: no import loop in jaxgrasp/, and no module over 400 lines (the robot side
+without JAX: tests/test_robot_pc.py)."""
 
 import ast
 import pathlib
