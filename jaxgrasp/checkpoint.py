@@ -27,6 +27,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import shutil
 import time
 from typing import Any, Mapping
 
@@ -212,11 +213,45 @@ def _jsonable(obj: Any) -> Any:
 
 
 def save_variables(directory: str | os.PathLike, variables: Mapping[str, Any], network: Mapping[str, Any],
-                   *, step: int = 0, config: Mapping[str, Any] | None = None) -> pathlib.Path:
+                   *, step: int = 0, config: Mapping[str, Any] | None = None,
+                   input: Mapping[str, Any] | None = None) -> pathlib.Path:
     """Write a checkpoint holding only network and variables (imports, exports, fine-tuning inits)."""
     with CheckpointStore(directory) as store:
-        store.save(step, variables=variables, network=network, config=config)
+        store.save(step, variables=variables, network=network, config=config, input=input)
     return store.directory
+
+
+def pretrained_checkpoint(name: str) -> pathlib.Path:
+    """The checkpoint directory of a model shipped in `jaxgrasp.pretrained`, written into the cache on first
+    use (sha256 checked, atomically: a directory renamed into place) and reused after."""
+    from jaxgrasp import pretrained
+
+    model = pretrained.get(name)
+    target = pretrained.cache_root() / "pretrained" / f"{model.name}-{model.sha256[:12]}.ckpt"
+    if target.is_dir():
+        return target
+    _, variables = pretrained.load_variables(model.name)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    save_variables(tmp, variables, dict(model.network), config=pretrained.checkpoint_config(model),
+                   input=dict(model.input))
+    try:
+        os.rename(tmp, target)
+    except OSError:  # another process finished first: use its copy
+        shutil.rmtree(tmp, ignore_errors=True)
+        if not target.is_dir():
+            raise
+    return target
+
+
+def resolve(directory: str | os.PathLike) -> pathlib.Path:
+    """A checkpoint directory, or 'pretrained:NAME' (a model shipped with the package) -> its directory."""
+    from jaxgrasp.pretrained import PREFIX
+
+    if isinstance(directory, str) and directory.startswith(PREFIX):
+        return pretrained_checkpoint(directory[len(PREFIX):])
+    return pathlib.Path(directory)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -237,9 +272,10 @@ def read_checkpoint(directory: str | os.PathLike, step: int | str | None = "best
 
     ``step``: "best" (also None; the best step by validation accuracy, else the latest: an import has one
     step and no metrics), "latest" or an int. The variables are restored into the abstract variables of
-    the checkpoint's own network; ``variables=False`` reads only the JSON items.
+    the checkpoint's own network; ``variables=False`` reads only the JSON items. ``directory`` may be
+    'pretrained:NAME' (`resolve`).
     """
-    store = CheckpointStore(directory, read_only=True)
+    store = CheckpointStore(resolve(directory), read_only=True)
     try:
         resolved = store.resolve("best" if step is None else step)
         network = store.read_json("network", resolved)

@@ -2,6 +2,7 @@
 
     detector = GraspDetector.from_checkpoint("checkpoints/cornell.ckpt")     # JAX
     detector = GraspDetector.from_export("checkpoints/cornell.safetensors")  # torch / torchscript / onnx, no JAX
+    detector = GraspDetector.pretrained("cbam-aspp-squeezenet-cornell-rgb")  # shipped with the package (JAX)
     grasps = detector.detect(depth=depth_m, rgb=None, max_grasps=5)         # Grasp(x, y, angle, width, ...)
 
 Detection is evaluation on one frame: the frame is checked, cropped and normalised as training did
@@ -69,6 +70,11 @@ class GraspDetector:
 
         return cls(predict=predict, spec=spec, source=f"{os.fspath(directory)} step {checkpoint.step} (JAX)",
                    **settings)
+
+    @classmethod
+    def pretrained(cls, name: str, **settings) -> "GraspDetector":
+        """A model shipped with the package (`jaxgrasp.pretrained.names()`), offline, sha256 checked."""
+        return cls.from_checkpoint("pretrained:" + name.removeprefix("pretrained:"), **settings)
 
     @classmethod
     def from_export(cls, path: str | os.PathLike, **settings) -> "GraspDetector":

@@ -79,10 +79,11 @@ class InputSpec:
         return cls(**{k: tuple(v) if k == "channels" else v for k, v in values.items()})
 
 
-def input_spec_from_config(stored: Mapping[str, Any] | None) -> tuple[InputSpec, str]:
+def input_spec_from_config(stored: Mapping[str, Any] | None, frame_scale: float = 1.0) -> tuple[InputSpec, str]:
     """(InputSpec, where it came from) of a training configuration (`TrainConfig`'s fields as a dict, e.g. the
     one a checkpoint stores); fields it lacks take `InputSpec`'s defaults, which are TrainConfig's (a test
-    holds them equal), and the note says so (an import_torch checkpoint stores no config at all)."""
+    holds them equal), and the note says so (an import_torch checkpoint stores no config at all).
+    `frame_scale`: camera pixels per pixel of the training images (a reader's `frame_scale`; crops of frames)."""
     default = InputSpec()
     defaults = {"use_depth": "depth" in default.channels, "use_rgb": "rgb" in default.channels,
                 "input_size": default.input_size, "crop_size": default.crop_size, "crop": default.crop}
@@ -94,7 +95,8 @@ def input_spec_from_config(stored: Mapping[str, Any] | None) -> tuple[InputSpec,
         note = "checkpoint config" + (f" (TrainConfig defaults for {', '.join(missing)})" if missing else "")
     channels = tuple(c for c, on in zip(CHANNELS, (values["use_depth"], values["use_rgb"])) if on)
     crop_size = values["crop_size"] or values["input_size"]  # TrainConfig: a crop_size of None means no resize
-    spec = InputSpec(channels=channels, input_size=int(values["input_size"]), crop_size=int(crop_size),
+    spec = InputSpec(channels=channels, input_size=int(values["input_size"]),
+                     crop_size=int(round(crop_size * frame_scale)),
                      crop=values["crop"])
     return spec, note
 

@@ -1,5 +1,7 @@
 """The models shipped in jaxgrasp/pretrained: registry, sha256, loading by name, and real-frame sanity checks."""
 
+import json
+import pathlib
 import shutil
 
 import jax
@@ -7,6 +9,7 @@ import numpy as np
 import pytest
 
 from jaxgrasp import models, pretrained
+from jaxgrasp.checkpoint import pretrained_checkpoint, read_checkpoint, resolve
 
 
 @pytest.fixture()
@@ -42,25 +45,23 @@ def test_unknown_and_damaged_models_are_refused(tmp_path, monkeypatch, cache):
     data[len(data) // 2] ^= 0xFF
     (copy / pretrained.get(name).file).write_bytes(bytes(data))
     with pytest.raises(pretrained.PretrainedError, match="sha256 .* damaged or was replaced"):
-        pretrained.checkpoint_dir(name)
+        pretrained_checkpoint(name)
     (copy / pretrained.get(name).file).unlink()
     with pytest.raises(pretrained.PretrainedError, match="missing from the install"):
         pretrained.load_variables(name)
     assert not cache.exists() or not any(cache.rglob("*.ckpt"))  # nothing half-written into the cache
 
 
-def test_checkpoint_dir_is_written_once_and_restores_the_shipped_variables(cache):
-    from jaxgrasp.checkpoint import read_checkpoint
-
+def test_the_cache_checkpoint_is_written_once_and_restores_the_shipped_variables(cache):
     name = "squeezenet-cornell-depth"
-    path = pretrained.resolve(pretrained.PREFIX + name)
-    assert pretrained.resolve(path) == path and pretrained.resolve("checkpoints/x.ckpt") == "checkpoints/x.ckpt"
+    path = resolve(pretrained.PREFIX + name)
+    assert resolve(path) == path and resolve("checkpoints/x.ckpt") == pathlib.Path("checkpoints/x.ckpt")
     stamp = sorted(p.stat().st_mtime_ns for p in cache.rglob("*") if p.is_file())
-    assert pretrained.checkpoint_dir(name) == pretrained.checkpoint_dir(name)
+    assert pretrained_checkpoint(name) == pretrained_checkpoint(name)
     assert sorted(p.stat().st_mtime_ns for p in cache.rglob("*") if p.is_file()) == stamp  # reused, not rewritten
-    checkpoint = read_checkpoint(path)
+    checkpoint = read_checkpoint(pretrained.PREFIX + name)  # the one reader takes the name itself
     network, variables, config = checkpoint.network, checkpoint.variables, checkpoint.config
-    assert network == dict(pretrained.get(name).network)
+    assert checkpoint.directory == path and network == dict(pretrained.get(name).network)
     assert config["input_size"] == 300 and config["use_depth"] and not config["use_rgb"]
     _, shipped = pretrained.load_variables(name)
     for a, b in zip(jax.tree_util.tree_leaves(variables), jax.tree_util.tree_leaves(shipped)):
@@ -72,7 +73,118 @@ def test_authors_depth_model_grasps_the_real_cornell_frames(real_data, cache):
     """The authors' protocol (GG-CNN's label-centred 300 px crop): the best grasp is correct on both frames."""
     from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint
 
-    metrics = evaluate_checkpoint(pretrained.resolve("pretrained:squeezenet-cornell-depth"), step="latest",
+    metrics = evaluate_checkpoint("pretrained:squeezenet-cornell-depth", step="latest",
                                   dataset="cornell", dataset_path=str(real_data / "cornell"), crop="label-centre",
                                   say=lambda *a: None)
     assert metrics["val_images"] == 2 and metrics["per_image_top1"] == [True, True]
+
+
+def test_the_rgb_crop_model_cuts_frames_as_its_crops_were_cut(cache):
+    """A crop is a 320 px window of the 640x480 photograph resized to 224: the model trained on 224 px crops
+    cuts 320 px from a camera frame (the checkpoint's input spec), and its data config keeps the crops' 224."""
+    from jaxgrasp.data.crops import CornellCropsReader
+    from jaxgrasp.frames import checkpoint_input_spec, input_spec_from_config
+
+    checkpoint = read_checkpoint(pretrained.PREFIX + "cbam-aspp-squeezenet-cornell-rgb", variables=False)
+    spec, source = checkpoint_input_spec(checkpoint.input, checkpoint.config)
+    assert (spec.channels, spec.crop_size, spec.input_size, source) == (("rgb",), 320, 128, "checkpoint input spec")
+    assert checkpoint.config["crop_size"] == 224 and checkpoint.config["dataset"] == "cornell-crops"
+    recorded, _ = input_spec_from_config(checkpoint.config, CornellCropsReader.frame_scale)  # what fit records
+    assert recorded == spec
+
+
+@pytest.fixture(scope="module")
+def rgb_detector():
+    from jaxgrasp.detect import GraspDetector
+
+    return GraspDetector.pretrained("cbam-aspp-squeezenet-cornell-rgb")
+
+
+def _best_is_correct(detector, real_data, name):
+    from jaxgrasp.data.cornell import CornellReader
+    from jaxgrasp.grasp import grasp_correct
+
+    reader = CornellReader(real_data / "cornell", use_depth=False, use_rgb=True)
+    sample = reader[reader.names.index(f"01/{name}")]
+    best = detector.detect(rgb=sample.rgb, max_grasps=1)
+    assert best, f"no grasp on {name}"
+    return grasp_correct(best[0], sample.rectangles)
+
+
+@pytest.mark.slow
+def test_rgb_model_grasps_the_real_cornell_frame_of_a_training_source(real_data, rgb_detector):
+    """pcd0100: its crops are in the model's training part (the by-source split put pcd0101 in validation),
+    so this checks the frame path (320 px centre crop, resize, decode, back to frame pixels), not
+    generalisation."""
+    assert _best_is_correct(rgb_detector, real_data, "pcd0100")
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="pcd0101 is a validation source: the best grasp misses it (place), as "
+                                       "about 15% of validation crops are missed; strict, so a fix shows")
+def test_rgb_model_on_the_real_cornell_frame_of_a_validation_source(real_data, rgb_detector):
+    assert _best_is_correct(rgb_detector, real_data, "pcd0101")
+
+
+@pytest.mark.slow
+def test_predict_runs_a_shipped_model_by_name_on_a_real_photograph(real_data, tmp_path, capsys):
+    from train import predict
+
+    rc = predict.main(["--pretrained", "cbam-aspp-squeezenet-cornell-rgb", "--rgb",
+                       str(real_data / "cornell" / "01" / "pcd0100r.png"), "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0 and "320-px centre crop resized to 128 px (rgb)" in out, out
+    record = json.loads((tmp_path / "pcd0100r.grasps.json").read_text())
+    assert record["grasps"] and (tmp_path / "pcd0100r.grasps.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_quickstart_notebook_runs_top_to_bottom(real_data, tmp_path, monkeypatch):
+    """notebooks/quickstart.ipynb: a shipped model by name on a real frame (grasps and maps drawn), a few
+    fine-tuning steps from it on real crops, an ONNX export that runs without JAX."""
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("onnxruntime")
+    from conftest import REPO, SHARED
+
+    monkeypatch.setenv("JAXGRASP_SHARED", str(SHARED))
+    monkeypatch.setenv("JAXGRASP_QUICKSTART_OUT", str(tmp_path))
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+    nb = nbformat.read(REPO / "notebooks" / "quickstart.ipynb", as_version=4)
+    nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                            resources={"metadata": {"path": str(REPO)}}).execute()
+    text = "\n".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    assert "cbam-aspp-squeezenet-cornell-rgb" in text and "quality" in text
+    assert "crops" in text and "fine-tuned:" in text and "grasps from the export:" in text
+    assert (tmp_path / "detection.png").stat().st_size > 10_000 and (tmp_path / "finetuned.onnx").is_file()
+    assert (tmp_path / "finetuned.ckpt").is_dir()
+
+
+def test_every_entry_point_takes_a_shipped_model_by_name(cache, tmp_path, capsys):
+    """finetune --init, export --ckpt (and evaluate, predict: above) route pretrained:NAME to the one reader;
+    an unknown name is one clear line."""
+    from train import export, finetune
+
+    config, init = finetune.parse(["--init", "pretrained:squeezenet-cornell-depth", "--outdir", str(tmp_path)])
+    assert config.network == "squeezenet" and config.head == "regression" and init.network["name"] == "squeezenet"
+    assert init.directory == pretrained_checkpoint("squeezenet-cornell-depth")
+    assert export.main(["--ckpt", "pretrained:nope"]) == 2
+    assert "no pretrained model 'nope'; the package ships" in capsys.readouterr().err
+
+
+def test_a_recipe_replaces_defaults_and_flags_still_win():
+    import argparse
+
+    from jaxgrasp.training.config import add_flags, from_args
+    from jaxgrasp.training.recipes import RECIPES, parse_with_recipe
+
+    parser = argparse.ArgumentParser()
+    add_flags(parser)
+    config = from_args(parse_with_recipe(parser, ["--recipe", "cornell-crops", "--epochs", "2"]))
+    assert (config.recipe, config.dataset, config.use_rgb, config.use_depth, config.crop_size) == \
+        ("cornell-crops", "cornell-crops", True, False, 224)
+    assert config.epochs == 2 and config.batches_per_epoch * config.batch_size * RECIPES["cornell-crops"]["epochs"] \
+        == 18_880  # the issue's budget
+    assert config.split_by == "object"  # by source photograph
+    with pytest.raises(SystemExit):
+        parse_with_recipe(parser, ["--recipe", "nope"])

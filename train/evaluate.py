@@ -85,12 +85,13 @@ def main(argv=None):
         import jax
 
         jax.config.update("jax_platforms", "cpu")
-    from jaxgrasp import pretrained
+    from jaxgrasp.checkpoint import resolve
+    from jaxgrasp.pretrained import PREFIX
     from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint, summary_line
 
-    ckpt = pathlib.Path(pretrained.resolve(args.ckpt))
+    ckpt = resolve(args.ckpt)
     # Outputs go next to the checkpoint, or into the working directory for a shipped model.
-    stem = (pathlib.Path(args.ckpt[len(pretrained.PREFIX):]).absolute() if args.ckpt.startswith(pretrained.PREFIX)
+    stem = (pathlib.Path(args.ckpt[len(PREFIX):]).absolute() if args.ckpt.startswith(PREFIX)
             else ckpt.absolute())
     figure = args.figure or stem.with_suffix(".eval.png")
     fraction = args.split if isinstance(args.split, float) else None

@@ -31,7 +31,9 @@ def parse_args(argv=None) -> ExportConfig:
     d = ExportConfig()
     p = argparse.ArgumentParser(prog="python -m train.export", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ckpt", default=d.ckpt, help="checkpoint directory (default: %(default)s)")
+    p.add_argument("--ckpt", default=d.ckpt,
+                   help="checkpoint directory, or pretrained:NAME for a model shipped with the package (default: "
+                        "%(default)s)")
     p.add_argument("--format", default=d.format, choices=("torch", "torchscript", "onnx"),
                    help="what to write (default: %(default)s)")
     p.add_argument("--out", default=d.out, help="file to write (default: next to the checkpoint, "
@@ -44,7 +46,7 @@ def parse_args(argv=None) -> ExportConfig:
 
 def main(argv=None) -> int:
     cfg = parse_args(argv)
-    if not pathlib.Path(cfg.ckpt).is_dir():
+    if not cfg.ckpt.startswith("pretrained:") and not pathlib.Path(cfg.ckpt).is_dir():
         print(f"export: error: {cfg.ckpt}: no such checkpoint directory. Train one with `python -m train.pretrain` "
               f"(writes checkpoints/cornell.ckpt), or import the authors' weights with `python -m "
               f"train.import_torch`, then pass --ckpt DIR", file=sys.stderr)
@@ -52,13 +54,14 @@ def main(argv=None) -> int:
     from jaxgrasp.checkpoint import CheckpointError
     from jaxgrasp.export import ParityError, export_checkpoint
     from jaxgrasp.export_runtime import ExportError
+    from jaxgrasp.pretrained import PretrainedError
 
     try:
         r = export_checkpoint(cfg.ckpt, cfg.format, cfg.out, step=cfg.step, tolerance=cfg.tolerance)
     except ParityError as exc:
         print(f"export: {exc}", file=sys.stderr)
         return 1
-    except (ExportError, CheckpointError, OSError) as exc:
+    except (ExportError, CheckpointError, PretrainedError, OSError) as exc:
         print(f"export: error: {exc}", file=sys.stderr)
         return 2
     s = r.input_spec

@@ -19,7 +19,8 @@ With a 0.7 split there is no third part: the 'val' split is the paper's test spl
 in metrics.jsonl are measured on it too, so choosing the best epoch by them would be choosing on the test
 set; the command reports the last epoch instead (the checkpoints kept as "best" are still there).
 
---init takes a checkpoint directory from train.pretrain or train.import_torch (the authors' SqueezeNet);
+--init takes a checkpoint directory from train.pretrain or train.import_torch (the authors' SqueezeNet), or
+pretrained:NAME for a model shipped with the package (jaxgrasp.pretrained);
 --init none trains from scratch (nothing frozen or re-initialised). The network and head are the --init
 checkpoint's unless --network / --head are given; with another network, the leaves both nets share are loaded
 and the rest (e.g. CBAM and ASPP when starting from the authors' SqueezeNet) is initialised afresh and
@@ -58,7 +59,7 @@ def parse(argv=None) -> tuple[TrainConfig, Checkpoint | None]:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flags(parser, defaults=FINETUNE_DEFAULTS, default_notes=NOTES)
     args = parser.parse_args(argv)
-    if args.init is not None and not pathlib.Path(args.init).is_dir():
+    if args.init is not None and not args.init.startswith("pretrained:") and not pathlib.Path(args.init).is_dir():
         parser.error(f"--init {args.init}: no such checkpoint directory (write one with python -m train.pretrain "
                      "or python -m train.import_torch, or pass --init none to train from scratch)")
     init = None

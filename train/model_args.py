@@ -1,12 +1,12 @@
 """The model flags that the robot-side commands share (`train.ros_bag`, `train.live`), and the one helper
 that builds their `GraspDetector`.
 
-    add_model_arguments(parser)                # --ckpt DIR | --export FILE, --threshold
+    add_model_arguments(parser)                # --ckpt DIR | --export FILE | --pretrained NAME, --threshold
     detector = build_detector(model_choice(args))
 
-One source at a time: an export of `train.export` (torch, TorchScript or ONNX: runs without JAX) or a
-checkpoint directory (runs the JAX model; the default, `checkpoints/cornell.ckpt`, when neither is given).
-A new source (e.g. a model registry) is one more entry in `SOURCES` and one more branch in `build_detector`.
+One source at a time: an export of `train.export` (torch, TorchScript or ONNX: runs without JAX), a
+checkpoint directory (runs the JAX model; the default, `checkpoints/cornell.ckpt`, when none is given) or a
+model shipped in the package (`jaxgrasp.pretrained`; runs with JAX; `--ckpt pretrained:NAME` is the same).
 """
 
 from __future__ import annotations
@@ -15,10 +15,13 @@ import argparse
 import dataclasses
 import pathlib
 
+from jaxgrasp.pretrained import names
+
 DEFAULT_CKPT = "checkpoints/cornell.ckpt"
 SOURCES = {
     "ckpt": "checkpoint directory, run with JAX (pip install 'jaxgrasp[train]'; default: %s)" % DEFAULT_CKPT,
     "export": "an export of python -m train.export (.safetensors / .torchscript.pt / .onnx), run without JAX",
+    "pretrained": "a model shipped with the package, run with JAX: %s" % ", ".join(names()),
 }
 DEFAULT_THRESHOLD = 0.2  # GraspDetector's: GG-CNN's smoothed-quality floor of a peak
 TRAINING_STACK = ("jax", "jaxlib", "flax", "optax", "orbax", "grain")
@@ -32,6 +35,7 @@ class ModelError(ValueError):
 class ModelChoice:
     ckpt: str | None = None
     export: str | None = None
+    pretrained: str | None = None
     threshold: float = DEFAULT_THRESHOLD
 
     @property
@@ -48,7 +52,7 @@ class ModelChoice:
 
 
 def add_model_arguments(parser: argparse.ArgumentParser) -> None:
-    """--ckpt / --export (mutually exclusive) and --threshold."""
+    """--ckpt / --export / --pretrained (mutually exclusive) and --threshold."""
     group = parser.add_argument_group("model (one of)")
     exclusive = group.add_mutually_exclusive_group()
     for name, help_text in SOURCES.items():
@@ -68,13 +72,15 @@ def build_detector(choice: ModelChoice, **settings):
 
     kind, value = choice.source
     settings = dict(settings, threshold=choice.threshold)
+    if kind == "pretrained" or (kind == "ckpt" and value.startswith("pretrained:")):
+        kind, value = "ckpt", "pretrained:" + value.removeprefix("pretrained:")
     if kind == "export":
         if not pathlib.Path(value).is_file():
             raise ModelError(f"{value}: no such export file; write one with python -m train.export --ckpt DIR "
                              f"--format onnx (or torch / torchscript)")
         return GraspDetector.from_export(value, **settings)
     if kind == "ckpt":
-        if not pathlib.Path(value).is_dir():
+        if not value.startswith("pretrained:") and not pathlib.Path(value).is_dir():
             raise ModelError(f"{value}: no such checkpoint directory. Train one with `python -m train.pretrain` "
                              f"(writes {DEFAULT_CKPT}), or pass --ckpt DIR or --export FILE")
         try:

@@ -3,6 +3,7 @@
     python -m train.predict                                  # checkpoints/cornell.ckpt on a synthetic scene
     python -m train.predict --ckpt DIR --depth pcd0100d.tiff [--rgb pcd0100r.png] --out DIR
     python -m train.predict --export checkpoints/cornell.safetensors --depth frame.png --depth-scale 0.001
+    python -m train.predict --pretrained cbam-aspp-squeezenet-cornell-rgb --rgb pcd0100r.png   # shipped model
 
 The frame is cropped and normalised as in training (the checkpoint's input spec) and the grasps are given in
 full-frame pixels. Depth files: .tiff (float metres), .txt/.pcd (Cornell point cloud), .npy, 16-bit .png
@@ -16,11 +17,12 @@ import dataclasses
 import pathlib
 import sys
 
+from train.model_args import ModelChoice, add_model_arguments, build_detector, model_choice
+
 
 @dataclasses.dataclass(frozen=True)
 class PredictConfig:
-    ckpt: str = "checkpoints/cornell.ckpt"
-    export: str | None = None
+    model: ModelChoice = ModelChoice()
     depth: str | None = None
     rgb: str | None = None
     out: str | None = None
@@ -33,8 +35,7 @@ def parse_args(argv=None) -> PredictConfig:
     d = PredictConfig()
     p = argparse.ArgumentParser(prog="python -m train.predict", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ckpt", default=d.ckpt, help="checkpoint directory, run with JAX (default: %(default)s)")
-    p.add_argument("--export", default=d.export, help="an export of train.export to run instead (torch, no JAX)")
+    add_model_arguments(p)
     p.add_argument("--depth", default=d.depth, help="depth image of the frame")
     p.add_argument("--rgb", default=d.rgb, help="RGB image of the frame (also the PNG's background)")
     p.add_argument("--out", default=d.out, help="output folder (default: <ckpt or export without suffix>.predict)")
@@ -44,25 +45,24 @@ def parse_args(argv=None) -> PredictConfig:
     p.add_argument("--synthetic-seed", type=int, default=d.synthetic_seed,
                    help="seed of the synthetic scene used without --depth/--rgb (default: %(default)s)")
     a = p.parse_args(argv)
-    return PredictConfig(**{f.name: getattr(a, f.name) for f in dataclasses.fields(PredictConfig)})
+    return PredictConfig(model=model_choice(a), **{f.name: getattr(a, f.name) for f in dataclasses.fields(PredictConfig)
+                                                   if f.name != "model"})
 
 
 def main(argv=None) -> int:
     cfg = parse_args(argv)
-    model_path = pathlib.Path(cfg.export or cfg.ckpt)
-    if cfg.export is None and not model_path.is_dir():
-        print(f"predict: error: {model_path}: no such checkpoint directory. Train one with `python -m "
-              f"train.pretrain` (writes checkpoints/cornell.ckpt), or pass --ckpt DIR or --export FILE",
-              file=sys.stderr)
-        return 2
+    kind, value = cfg.model.source
+    # Outputs go next to the checkpoint or export, or into the working directory for a shipped model.
+    shipped = kind == "pretrained" or value.startswith("pretrained:")
+    model_path = pathlib.Path(value.removeprefix("pretrained:")).absolute() if shipped else pathlib.Path(value)
     from jaxgrasp.data.images import read_rgb
-    from jaxgrasp.detect import GraspDetector, predict_frame
+    from jaxgrasp.detect import predict_frame
     from jaxgrasp.frames import read_depth_file
 
     out = pathlib.Path(cfg.out) if cfg.out else model_path.absolute().parent / (model_path.name.split(".")[0]
                                                                                 + ".predict")
     try:
-        detector = (GraspDetector.from_export(cfg.export) if cfg.export else GraspDetector.from_checkpoint(cfg.ckpt))
+        detector = build_detector(cfg.model)
         truth = None
         if cfg.depth is None and cfg.rgb is None:
             from jaxgrasp.data.synthetic import generate_sample

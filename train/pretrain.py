@@ -1,7 +1,8 @@
 """Single-object pretraining: `python -m train.pretrain` (no arguments: synthetic data, about 10 minutes on 2 cores).
 
 Writes `<outdir>/cornell.ckpt` (orbax checkpoints) and `<outdir>/cornell.logs` (metrics.jsonl, TensorBoard
-events, curves.png, split.json). On real Cornell: `--dataset cornell --dataset-path PATH`.
+events, curves.png, split.json). On real Cornell: `--dataset cornell --dataset-path PATH`; on the real RGB
+crops of ../shared: `--recipe cornell-crops` (writes cornell-crops.ckpt).
 """
 
 from __future__ import annotations
@@ -9,13 +10,14 @@ from __future__ import annotations
 import argparse
 
 from jaxgrasp.training.config import add_flags, from_args
+from jaxgrasp.training.recipes import parse_with_recipe
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m train.pretrain", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flags(parser)
-    config = from_args(parser.parse_args(argv))
+    config = from_args(parse_with_recipe(parser, argv))
     from jaxgrasp.training.loop import fit  # after flag parsing, so --help stays instant
 
     result = fit(config)

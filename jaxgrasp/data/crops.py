@@ -72,7 +72,11 @@ class CornellCropsReader:
     """Random access to a crop set: one sample per `Annotations/<name>.txt`, image `Images/<name>.png`.
 
     RGB only (use_depth=True makes every sample a DataError). Picklable; files are read in `__getitem__`.
+    `frame_scale`: camera-frame pixels per crop pixel (a crop is a 320 px window of the 640x480 photograph
+    resized to 224), so that a model trained on crops records the frame crop a camera image needs.
     """
+
+    frame_scale = 320 / 224
 
     def __init__(self, root: str | os.PathLike, *, use_rgb: bool = True, use_depth: bool = False):
         self.root = os.fspath(root)

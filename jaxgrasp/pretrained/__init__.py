@@ -3,8 +3,8 @@
 Each model is one ``.npz`` file of its variables (``params/...`` and ``batch_stats/...`` leaves, no pickle)
 next to this file, listed in ``MODELS`` with its sha256, the network it belongs to, the camera input it
 expects and how it was trained and measured. ``pretrained:NAME`` is accepted wherever a command takes a
-checkpoint directory: `checkpoint_dir` turns the file into an ordinary checkpoint once, in the cache
-(``$JAXGRASP_CACHE``, default ``~/.cache/jaxgrasp``), after checking the sha256.
+checkpoint directory: `jaxgrasp.checkpoint.pretrained_checkpoint` turns the file into an ordinary checkpoint
+once, in the cache (``$JAXGRASP_CACHE``, default ``~/.cache/jaxgrasp``), after checking the sha256.
 
 The input spec is in camera pixels: ``crop_size`` is the side of the square cut from a camera frame (a
 Cornell crop is a 320 px window of the 640x480 photograph resized to 224, so the RGB model, trained on crops
@@ -17,7 +17,6 @@ import dataclasses
 import hashlib
 import os
 import pathlib
-import shutil
 from typing import Any, Mapping
 
 import numpy as np
@@ -37,6 +36,7 @@ class PretrainedModel:
     sha256: str
     network: Mapping[str, Any]  # jaxgrasp.models.describe()
     input: Mapping[str, Any]  # jaxgrasp.frames.InputSpec fields, crop_size in camera pixels
+    training: Mapping[str, Any]  # the TrainConfig data fields it was trained with (crop_size in its data's pixels)
     training_data: str
     protocol: str
     accuracy: Mapping[str, Any]  # measured figures, with what they were measured on
@@ -55,6 +55,8 @@ MODELS: dict[str, PretrainedModel] = {m.name: m for m in (
         sha256="94b560e8cd5ad855ac61dffb9ee055142fa65414281fc99709e0405172079ac0",
         network={"name": "squeezenet", "options": {"in_channels": 1, "head": "regression", "head_features": 4}},
         input={"channels": ["depth"], "input_size": 300, "crop_size": 300, "crop": "centre"},
+        training={"dataset": "cornell", "use_depth": True, "use_rgb": False, "input_size": 300, "crop_size": 300,
+                  "crop": "centre"},
         training_data="real Cornell depth (the authors' training; their file "
                       "squeezenet_cornell_epoch_44_iou_0.81_statedict.pt)",
         protocol="the authors' own validation split (0.81 IoU accuracy, as their file name says); not re-measured "
@@ -62,6 +64,24 @@ MODELS: dict[str, PretrainedModel] = {m.name: m for m in (
         accuracy={"authors_val_iou_accuracy": 0.81},
         licence="BSD-3-Clause, Copyright (c) 2018 Douglas Morrison, ACRV, QUT",
         licence_file="LICENSE-squeezenet-cornell-depth.txt",
+    ),
+    PretrainedModel(
+        name="cbam-aspp-squeezenet-cornell-rgb",
+        file="cbam-aspp-squeezenet-cornell-rgb.npz",
+        sha256="bad15d63dd3b75afc4c5160894cdea65a958c0a5753b7abba6bc52711941cdb8",
+        network={"name": "cbam-aspp-squeezenet",
+                 "options": {"in_channels": 3, "head": "classification", "head_features": 32, "cbam_reduction": 16,
+                             "aspp_rates": [6, 12, 18], "aspp_placement": "conv10", "aspp_channels": 32}},
+        input={"channels": ["rgb"], "input_size": 128, "crop_size": 320, "crop": "centre"},
+        training={"dataset": "cornell-crops", "use_depth": False, "use_rgb": True, "input_size": 128,
+                  "crop_size": 224, "crop": "centre"},
+        training_data="real Cornell RGB crops (../shared/data/real/cornell-crops-train): the 1,888 crops of 472 "
+                      "source photographs in the train part of a by-source 0.8 split (seed 0)",
+        protocol="python -m train.pretrain --recipe cornell-crops (10 epochs x 236 batches of 8 = 18,880 samples, "
+                 "128 px input, 224 px crop); the last step, scored on the 469 labelled crops of the other 118 "
+                 "sources (the run's validation split, never trained on)",
+        accuracy={"val_top1": 0.838, "val_top5": 0.906, "val_top1_angle_ok": 0.974, "val_top1_place_ok": 0.851,
+                  "val_crops": 469, "val_sources": 118, "training_samples": 18880},
     ),
 )}
 
@@ -101,7 +121,7 @@ def verified_path(name: str) -> pathlib.Path:
 
 def load_variables(name: str) -> tuple[PretrainedModel, dict]:
     """(registry entry, variables {'params', 'batch_stats'} as numpy arrays), sha256 checked."""
-    from jaxgrasp.transfer import unflatten
+    from jaxgrasp.paths import unflatten
 
     path = verified_path(name)
     with np.load(path, allow_pickle=False) as data:
@@ -111,7 +131,7 @@ def load_variables(name: str) -> tuple[PretrainedModel, dict]:
 
 def pack(variables: Mapping[str, Any], out: str | os.PathLike) -> str:
     """Write variables as a model file (what ships next to this module); returns its sha256."""
-    from jaxgrasp.transfer import flatten
+    from jaxgrasp.paths import flatten
 
     flat = {path: np.asarray(value) for path, value in flatten(variables).items()}
     out = pathlib.Path(out)
@@ -126,39 +146,7 @@ def cache_root() -> pathlib.Path:
 
 
 def checkpoint_config(model: PretrainedModel) -> dict:
-    """The training-config fields readers take a checkpoint's input from (see jaxgrasp.frames)."""
-    channels = list(model.input["channels"])
+    """The training configuration stored with the model's cache checkpoint: what evaluation and fine-tuning
+    read (data flags in the training data's pixels; frames use `input`, in camera pixels)."""
     return {"network": model.network["name"], "head": model.network["options"].get("head", "regression"),
-            "use_depth": "depth" in channels, "use_rgb": "rgb" in channels,
-            "input_size": int(model.input["input_size"]), "crop_size": int(model.input["crop_size"]),
-            "crop": model.input.get("crop", "centre"), "pretrained": model.name}
-
-
-def checkpoint_dir(name: str) -> pathlib.Path:
-    """An orbax checkpoint of the model in the cache, written on first use (atomically) and reused after."""
-    model = get(name)
-    verified_path(model.name)
-    target = cache_root() / "pretrained" / f"{model.name}-{model.sha256[:12]}.ckpt"
-    if target.is_dir():
-        return target
-    from jaxgrasp.checkpoint import save_variables
-
-    _, variables = load_variables(model.name)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    save_variables(tmp, variables, dict(model.network), config=checkpoint_config(model))
-    try:
-        os.rename(tmp, target)
-    except OSError:  # another process finished first: use its copy
-        shutil.rmtree(tmp, ignore_errors=True)
-        if not target.is_dir():
-            raise
-    return target
-
-
-def resolve(ckpt: str | os.PathLike) -> str | os.PathLike:
-    """'pretrained:NAME' -> that model's checkpoint directory; anything else is returned unchanged."""
-    if isinstance(ckpt, str) and ckpt.startswith(PREFIX):
-        return str(checkpoint_dir(ckpt))
-    return ckpt
+            **dict(model.training), "pretrained": model.name}

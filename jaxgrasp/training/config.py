@@ -28,6 +28,8 @@ DEFAULT_CACHE = pathlib.Path(os.environ.get("JAXGRASP_CACHE", pathlib.Path.home(
 
 @dataclass(frozen=True)
 class TrainConfig:
+    recipe: str | None = _f(None, "named defaults for one kind of data, which other flags still override: "
+                                  "cornell-crops (real RGB crops; jaxgrasp/training/recipes.py)")
     # data
     dataset: str = _f("synthetic", "data set format: synthetic (generated once into --cache-dir), cornell, "
                                    "jacquard or cornell-crops")
@@ -84,7 +86,8 @@ class TrainConfig:
     num_devices: int | None = _f(None, "devices in the data-parallel mesh (default: all)")
     # transfer (jaxgrasp.transfer: presets backbone, early, head, none, all, or regular expressions over parameter
     # paths inside their collection, such as fire2/squeeze/conv/kernel; 'fire2' selects all of fire2)
-    init: str | None = _f(None, "checkpoint directory to start from (from train.pretrain or train.import_torch; "
+    init: str | None = _f(None, "checkpoint directory to start from (from train.pretrain or train.import_torch, or "
+                                "pretrained:NAME, a model shipped with the package; "
                                 "its best step, else its latest); none: a fresh init")
     freeze: tuple[str, ...] = _f((), "parameters (and BatchNorm statistics) not to train: presets or patterns; "
                                      "frozen BatchNorms use their running statistics", nargs="+")
@@ -145,6 +148,10 @@ class TrainConfig:
             raise ValueError(f"--head-features must be >= 1, got {self.head_features}")
         if not self.grasp_weight > 0:
             raise ValueError(f"--grasp-weight must be > 0, got {self.grasp_weight}")
+        from jaxgrasp.training.recipes import RECIPES
+
+        if self.recipe is not None and self.recipe not in RECIPES:
+            raise ValueError(f"--recipe {self.recipe}: unknown; known: {', '.join(sorted(RECIPES))}")
         if self.split_kind not in (None, "image", "object"):
             raise ValueError(f"--split-kind must be image or object, got {self.split_kind!r}")
         if isinstance(self.freeze, str) or isinstance(self.reinit, str):

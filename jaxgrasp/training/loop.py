@@ -124,7 +124,8 @@ def fit(config: TrainConfig, *, say=print, init: Checkpoint | None = None) -> Ru
         return train_steps[thawed]
 
     eval_step = make_eval_step(model, mesh, loss=config.loss_fn())
-    network, input_spec = models.describe(model), input_spec_from_config(dataclasses.asdict(config))[0]
+    network = models.describe(model)
+    input_spec, _ = input_spec_from_config(dataclasses.asdict(config), getattr(reader, "frame_scale", 1.0))
     min_distance = decode_distance(config.input_size, config.crop_size)
     origin = f" from {config.init}" if config.init else ""
     say(f"training {config.network}{origin} on {len(train_idx)} samples, validating on {len(val_idx)} "
