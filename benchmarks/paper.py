@@ -366,6 +366,10 @@ def load_results(budget: Budget, paths: Paths) -> tuple[dict[str, list[dict]], l
 
 
 # ------------------------------------------------------------------------------------ params and speed
+PUBLISHED_HEAD_FEATURES = 4  # the paper's and the authors' SqueezeNet: conv10 of 4 channels
+PUBLISHED = "regression, conv10 of 4 (as published)"
+
+
 def parameter_rows(input_size: int) -> list[dict]:
     """Table 1: unique and per-call (torchsummary) parameter counts and float32 sizes, from
     jaxgrasp.models.params (abstract variables: nothing is compiled)."""
@@ -373,10 +377,12 @@ def parameter_rows(input_size: int) -> list[dict]:
     from jaxgrasp.models.params import param_table
 
     rows = []
-    for name, head in [(n, h) for h in (RECIPE_HEAD, OTHER_HEAD) for n in NETWORKS]:
-        model = models.build(name, head=head, head_features=RECIPE_HEAD_FEATURES)
+    cases = [(n, h, RECIPE_HEAD_FEATURES, h) for h in (RECIPE_HEAD, OTHER_HEAD) for n in NETWORKS]
+    cases += [(n, "regression", PUBLISHED_HEAD_FEATURES, PUBLISHED) for n in NETWORKS]
+    for name, head, features, label in cases:
+        model = models.build(name, head=head, head_features=features)
         table = param_table(model, models.abstract_variables(model), (input_size, input_size))
-        rows.append({"network": name, "head": head, "unique": table.unique_total, "per_call": table.per_call_total,
+        rows.append({"network": name, "head": label, "unique": table.unique_total, "per_call": table.per_call_total,
                      "mb_float32": table.unique_total * 4 / 1e6,
                      "torchsummary_mb": table.per_call_total * 4 / 1024 ** 2})
     return rows

@@ -279,7 +279,9 @@ def table1(rows: list[dict]) -> list[str]:
             ("torchsummary counts a module once per call, so CBAM's shared MLP (applied to the average- and the "
             "max-pooled features) counts twice (`jaxgrasp.models.params`). One depth input channel; the first "
              "three rows have the recipe's head, the trained one; conv10 has the recipe's `--head-features` "
-             "channels (`TrainConfig.head_features`; the authors' SqueezeNet has 4).")]
+             "channels (`TrainConfig.head_features`). The last three rows are the architecture as published "
+             "(conv10 of 4 channels, regression head): the paper's 209,176 for SqueezeNet and 226,332 (per call) "
+             "for CBAM-SqueezeNet.")]
 
 
 def table2(rows: list[dict], size: int, speed: list[dict]) -> list[str]:

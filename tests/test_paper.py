@@ -232,7 +232,10 @@ def test_quick_report_end_to_end(tmp_path):
     # channels (the authors' 4 give 209,176 for squeezenet; 32 add 256*28 + 28 in conv10 and 4*28 in the heads).
     for row in ("| squeezenet | regression | 216,484 | 216,484 |",
                 "| cbam-squeezenet | regression | 225,160 | 233,640 |",
-                "| cbam-aspp-squeezenet | regression | 260,360 | 268,840 |"):
+                "| cbam-aspp-squeezenet | regression | 260,360 | 268,840 |",
+                # the architecture as published (conv10 of 4): the paper's own counts
+                "| squeezenet | regression, conv10 of 4 (as published) | 209,176 | 209,176 |",
+                "| cbam-squeezenet | regression, conv10 of 4 (as published) | 217,852 | 226,332 |"):
         assert row in md
     assert "Quick smoke run" in md and "![Figure 12](figures/fig12.png)" in md
     assert (out / "figures" / "fig12.png").read_bytes()[:8] == PNG
