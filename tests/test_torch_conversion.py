@@ -268,6 +268,8 @@ def test_import_command_writes_a_checkpoint_that_restores_bit_exactly(tmp_path, 
     assert "217,852 parameters" in printed and str(out) in printed
     with CheckpointStore(out, read_only=True) as store:
         assert store.read_json("network") == json.loads(json.dumps(models.describe(model)))
+        spec = store.read_json("input")  # the authors' training input unless told otherwise
+        assert (spec["channels"], spec["input_size"], spec["crop_size"]) == (["depth"], 300, 300)
         restored = store.restore_variables(variables)
     for a, b in zip(jax.tree_util.tree_leaves(variables), jax.tree_util.tree_leaves(restored)):
         assert np.array_equal(np.asarray(a), np.asarray(b))

@@ -27,6 +27,8 @@ class ImportConfig:
     out: str = "checkpoints/squeezenet_authors"
     overwrite: bool = False
     check_size: int = 64
+    input_size: int = 300  # the authors' (GG-CNN's) training input: a 300 px crop at 300 px
+    crop_size: int = 300
 
 
 def parse_args(argv: list[str] | None = None) -> ImportConfig:
@@ -39,24 +41,35 @@ def parse_args(argv: list[str] | None = None) -> ImportConfig:
     p.add_argument("--head", default=d.head, choices=("regression", "classification"))
     p.add_argument("--out", default=d.out, help="checkpoint directory to write (default %(default)s)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--input-size", type=int, default=d.input_size,
+                   help="the input size the weights were trained at, recorded as the checkpoint's input spec "
+                        "(default %(default)s: the authors' and GG-CNN's)")
+    p.add_argument("--crop-size", type=int, default=d.crop_size,
+                   help="the square cut from a camera frame before the resize (default %(default)s)")
     p.add_argument("--check-size", type=int, default=d.check_size,
                    help="side of the random input on which torch and jax outputs must agree (default %(default)s)")
     a = p.parse_args(argv)
     if a.state_dict is None:
         p.error(f"--state-dict is required: the authors' weights are not at {AUTHORS_WEIGHTS}")
     return ImportConfig(state_dict=a.state_dict, network=a.network, in_channels=a.in_channels, head=a.head,
-                        out=a.out, overwrite=a.overwrite, check_size=a.check_size)
+                        out=a.out, overwrite=a.overwrite, check_size=a.check_size, input_size=a.input_size,
+                        crop_size=a.crop_size)
 
 
 def main(argv: list[str] | None = None) -> int:
     cfg = parse_args(argv)
+    from jaxgrasp.frames import CHANNELS, InputSpec
     from jaxgrasp.models import build
     from jaxgrasp.torch.importer import import_state_dict
 
     try:
+        channels = {1: ("depth",), 3: ("rgb",), 4: CHANNELS}.get(cfg.in_channels)
+        if channels is None:
+            raise ValueError(f"--in-channels {cfg.in_channels}: 1 (depth), 3 (RGB) or 4 (RGB-D)")
+        spec = InputSpec(channels=channels, input_size=cfg.input_size, crop_size=cfg.crop_size)
         model = build(cfg.network, cfg.in_channels, head=cfg.head)
         report = import_state_dict(cfg.state_dict, model, cfg.out, overwrite=cfg.overwrite,
-                                   check_size=cfg.check_size)
+                                   check_size=cfg.check_size, input_spec=spec.to_dict())
     except (ValueError, OSError) as exc:  # ConversionError is a ValueError; missing files, existing --out
         print(f"import_torch: error: {exc}", file=sys.stderr)
         return 2
@@ -64,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"network {report.network['name']} {report.network['options']}: {report.params:,} parameters")
     print(f"torch vs jax on a random {report.check_size}x{report.check_size} input: max |diff| "
           f"{report.max_abs_diff:.2e}")
-    print(f"wrote checkpoint {report.out} (open with jaxgrasp.checkpoint.read_checkpoint)")
+    print(f"wrote checkpoint {report.out} (open with jaxgrasp.checkpoint.read_checkpoint); input spec: "
+          f"{'+'.join(spec.channels)}, a {spec.crop_size} px crop at {spec.input_size} px")
     return 0
 
 

@@ -51,9 +51,9 @@ def check_parity(state_dict: Mapping[str, Any], variables: Mapping[str, Any], ne
 
 
 def import_state_dict(state_dict_path: str | os.PathLike, network, out: str | os.PathLike, *,
-                      overwrite: bool = False, check_size: int = 64) -> ImportReport:
+                      overwrite: bool = False, check_size: int = 64, input_spec: dict | None = None) -> ImportReport:
     """Convert ``state_dict_path`` for ``network`` (module, network description or name) and write a checkpoint
-    at ``out``."""
+    at ``out``, with ``input_spec`` (`jaxgrasp.frames.InputSpec.to_dict()`: what the weights were trained on)."""
     from jaxgrasp.checkpoint import save_variables  # orbax only when writing
 
     model = build_network(network)
@@ -74,7 +74,7 @@ def import_state_dict(state_dict_path: str | os.PathLike, network, out: str | os
     tmp = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
         save_variables(tmp / "ckpt", variables, network_description,
-                       config={"imported_from": os.fspath(state_dict_path)})
+                       config={"imported_from": os.fspath(state_dict_path)}, input=input_spec)
         if out.exists():
             old = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
             os.replace(out, old / out.name)
