@@ -105,18 +105,11 @@ def read_base_from_camera(path) -> tuple[np.ndarray, str | None]:
     {"position": [x, y, z], "quaternion": [x, y, z, w]}) or {"T_base_camera": POSE, "base_frame": NAME}.
     T_base_camera maps camera (optical) frame points into the base frame; for an eye-in-hand camera it is
     T_base_end @ T_end_cam at the moment of the frame (train.calibrate gives T_end_cam)."""
-    import json
-    import pathlib
 
+    from jaxgrasp.robot.files import read_json_file
     from jaxgrasp.robot.transforms import pose_from_json
 
-    path = pathlib.Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such base <- camera transform file") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    path, data = read_json_file(path, "base <- camera transform file")
     frame = None
     if isinstance(data, dict) and "T_base_camera" in data:
         frame = data.get("base_frame")

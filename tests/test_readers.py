@@ -188,31 +188,23 @@ def test_open_dataset_registry(tmp_path):
 
 # --------------------------------------------------------------------------- errors
 
-def test_label_file_not_multiple_of_four(tmp_path):
-    path = tmp_path / "pcd0001cpos.txt"
-    path.write_text("1 2\n3 4\n5 6\n7 8\n9 10\n11 12\n")
-    with pytest.raises(DataError, match=r"pcd0001cpos\.txt: line 5: incomplete rectangle, 2 of 4"):
-        read_rectangles(path)
+@pytest.mark.parametrize("read, name, text, match", [
+    ("cornell", "pcd0001cpos.txt", "1 2\n3 4\n5 6\n7 8\n9 10\n11 12\n",
+     r"pcd0001cpos\.txt: line 5: incomplete rectangle, 2 of 4"),
+    ("cornell", "pcd0001cpos.txt", "1 2\n3 4\n5 six\n7 8\n", r"pcd0001cpos\.txt: line 3: non-numeric field in '5 six'"),
+    ("cornell", "pcd0001cpos.txt", "1 2 3\n", r"pcd0001cpos\.txt: line 1: expected 2 numbers"),
+    ("crops", "a.txt", "3 1 2 5 6\n20 1 2 5 6\n", r"a\.txt: line 2: orientation class '20'"),
+    ("crops", "a.txt", "3 1 2 5\n", r"a\.txt: line 1: expected 'cls xmin ymin xmax ymax'"),
+])
+def test_label_file_errors_name_the_file_and_the_line(tmp_path, read, name, text, match):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(DataError, match=match):
+        {"cornell": read_rectangles, "crops": read_crop_annotations}[read](path)
 
 
-def test_label_file_non_numeric(tmp_path):
-    path = tmp_path / "pcd0001cpos.txt"
-    path.write_text("1 2\n3 4\n5 six\n7 8\n")
-    with pytest.raises(DataError, match=r"pcd0001cpos\.txt: line 3: non-numeric field in '5 six'"):
-        read_rectangles(path)
-    path.write_text("1 2 3\n")
-    with pytest.raises(DataError, match=r"pcd0001cpos\.txt: line 1: expected 2 numbers"):
-        read_rectangles(path)
-
-
-def test_crop_annotation_errors(tmp_path):
+def test_an_empty_crop_annotation_file_is_a_crop_without_rectangles(tmp_path):
     path = tmp_path / "a.txt"
-    path.write_text("3 1 2 5 6\n20 1 2 5 6\n")
-    with pytest.raises(DataError, match=r"a\.txt: line 2: orientation class '20'"):
-        read_crop_annotations(path)
-    path.write_text("3 1 2 5\n")
-    with pytest.raises(DataError, match=r"a\.txt: line 1: expected 'cls xmin ymin xmax ymax'"):
-        read_crop_annotations(path)
     path.write_text("")
     rects, classes = read_crop_annotations(path)
     assert rects.shape == (0, 4, 2) and classes.shape == (0,)

@@ -34,7 +34,7 @@ import numpy as np
 
 from jaxgrasp.data.depth import inpaint_depth
 from jaxgrasp.data.images import read_depth, read_rgb, write_depth, write_rgb
-from jaxgrasp.data.sample import DataError, GraspSample, empty_rectangles, read_label_rows
+from jaxgrasp.data.sample import DataError, GraspSample, SampleReader, empty_rectangles, read_label_rows
 
 CORNELL_SHAPE = (480, 640)
 PCD_MILLIMETRES_PER_METRE = 1000.0
@@ -161,7 +161,7 @@ def read_pcd_depth(path: str | os.PathLike, shape: tuple[int, int] = CORNELL_SHA
 
 # --------------------------------------------------------------------------- reader
 
-class CornellReader:
+class CornellReader(SampleReader):
     """Random access to a Cornell-layout folder tree (also the multi-object and synthetic sets).
 
     Construction only globs the label files; images are read in `__getitem__`. Picklable.
@@ -179,12 +179,6 @@ class CornellReader:
             raise DataError(f"{self.root}: no pcd*cpos.txt label files below this folder (not a Cornell layout?)")
         self._prefixes = [p[: -len("cpos.txt")] for p in cpos]
         self.names = [os.path.relpath(p, self.root).replace(os.sep, "/") for p in self._prefixes]
-
-    def __len__(self) -> int:
-        return len(self._prefixes)
-
-    def __getitem__(self, i: int) -> GraspSample:
-        return self.load(i)
 
     def paths(self, i: int) -> dict[str, str]:
         """Every file a sample may have, whether it exists or not."""

@@ -21,7 +21,7 @@ import re
 import numpy as np
 
 from jaxgrasp.data.images import read_rgb
-from jaxgrasp.data.sample import DataError, GraspSample, read_label_rows
+from jaxgrasp.data.sample import DataError, GraspSample, SampleReader, read_label_rows
 from jaxgrasp.grasp import corners
 
 CROP_CLASSES = 19  # cls 1..19 <-> -90..+90 degrees in 10-degree steps
@@ -68,7 +68,7 @@ def read_crop_annotations(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarr
     return rectangles, classes
 
 
-class CornellCropsReader:
+class CornellCropsReader(SampleReader):
     """Random access to a crop set: one sample per `Annotations/<name>.txt`, image `Images/<name>.png`.
 
     RGB only (use_depth=True makes every sample a DataError). Picklable; files are read in `__getitem__`.
@@ -90,12 +90,6 @@ class CornellCropsReader:
         if not files:
             raise DataError(f"{annotations}: no *.txt annotation files")
         self.names = [os.path.basename(p)[: -len(".txt")] for p in files]
-
-    def __len__(self) -> int:
-        return len(self.names)
-
-    def __getitem__(self, i: int) -> GraspSample:
-        return self.load(i)
 
     def paths(self, i: int) -> dict[str, str]:
         name = self.names[i]

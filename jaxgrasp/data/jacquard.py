@@ -20,7 +20,7 @@ import numpy as np
 
 from jaxgrasp.data.depth import inpaint_depth
 from jaxgrasp.data.images import read_depth, read_rgb
-from jaxgrasp.data.sample import DataError, GraspSample, empty_rectangles, read_label_rows
+from jaxgrasp.data.sample import DataError, GraspSample, SampleReader, empty_rectangles, read_label_rows
 from jaxgrasp.grasp import corners
 
 DEPTH_KINDS = ("perfect", "stereo")
@@ -54,7 +54,7 @@ def write_jacquard_grasps(path: str | os.PathLike, grasps) -> str:
     return path
 
 
-class JacquardReader:
+class JacquardReader(SampleReader):
     """Random access to Jacquard views; `depth` picks 'perfect' (rendered) or 'stereo' depth. Picklable."""
 
     def __init__(self, root: str | os.PathLike, *, use_depth: bool = True, use_rgb: bool = True,
@@ -77,12 +77,6 @@ class JacquardReader:
                             "below this folder")
         self._prefixes = sorted(prefixes, key=lambda p: os.path.relpath(p, self.root))
         self.names = [os.path.relpath(p, self.root).replace(os.sep, "/") for p in self._prefixes]
-
-    def __len__(self) -> int:
-        return len(self._prefixes)
-
-    def __getitem__(self, i: int) -> GraspSample:
-        return self.load(i)
 
     def paths(self, i: int) -> dict[str, str]:
         p = self._prefixes[i]

@@ -12,6 +12,19 @@ class DataError(ValueError):
     """A data file is missing, unreadable or malformed; the message names the file (and line) and what is wrong."""
 
 
+class SampleReader:
+    """What the file readers share: `names` (one per sample, set by the reader) and `reader[i]` as
+    `reader.load(i)`, the random access grain's sources want."""
+
+    names: list[str]
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __getitem__(self, i: int) -> "GraspSample":
+        return self.load(i)
+
+
 @dataclasses.dataclass(frozen=True)
 class GraspSample:
     """One image with its grasp rectangles.

@@ -39,9 +39,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
+from typing import Any
 
 import numpy as np
 
+from jaxgrasp.robot.files import read_json_file
 from jaxgrasp.robot.handeye import (
     SETUPS,
     HandEyeResiduals,
@@ -63,21 +65,21 @@ RESULT_NAME = {"eye-in-hand": "T_end_cam", "eye-to-hand": "T_base_cam"}
 MEANING = {"eye-in-hand": "camera pose in the end-effector frame", "eye-to-hand": "camera pose in the robot base frame"}
 
 
+def _pose_file(path, what: str) -> tuple[pathlib.Path, Any, np.ndarray | None, dict]:
+    """(path, its entries, the truth or None, the enclosing object or {}) of a pose file: a list of entries,
+    or an object holding them under 'poses' with an optional 'truth'."""
+    path, data = read_json_file(path, what)
+    if not isinstance(data, dict):
+        return path, data, None, {}
+    if "poses" not in data:
+        raise ValueError(f"{path}: a JSON object must hold a 'poses' list (keys found: {sorted(data)})")
+    truth = pose_from_json(data["truth"], f"{path}: truth") if data.get("truth") is not None else None
+    return path, data["poses"], truth, data
+
+
 def load_poses(path, setup: str = "eye-in-hand") -> PoseSet:
     """The pose set of a pose file (format in the module docstring); errors name the file and the entry."""
-    path = pathlib.Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such pose file") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
-    truth = None
-    if isinstance(data, dict):
-        if "poses" not in data:
-            raise ValueError(f"{path}: a JSON object must hold a 'poses' list (keys found: {sorted(data)})")
-        truth = pose_from_json(data["truth"], f"{path}: truth") if data.get("truth") is not None else None
-        data = data["poses"]
+    path, data, truth, _ = _pose_file(path, "pose file")
     if not isinstance(data, list):
         raise ValueError(f"{path}: expected a list of {{'end': ..., 'marker': ...}} entries, got {type(data).__name__}")
     end, marker = [], []
@@ -108,22 +110,10 @@ def save_poses(path, poses: PoseSet, form: str = "matrix") -> pathlib.Path:
 def load_image_poses(path) -> tuple[list[str], np.ndarray, np.ndarray | None, str | None]:
     """(image names, T_base_end (N, 4, 4), truth or None, setup or None) of an image pose file (module
     docstring); errors name the file and the entry."""
-    path = pathlib.Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such pose file (the robot pose of each image; see --help)") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
-    truth = setup = None
-    if isinstance(data, dict):
-        if "poses" not in data:
-            raise ValueError(f"{path}: a JSON object must hold a 'poses' list (keys found: {sorted(data)})")
-        truth = pose_from_json(data["truth"], f"{path}: truth") if data.get("truth") is not None else None
-        setup = data.get("setup")
-        if setup is not None and setup not in SETUPS:
-            raise ValueError(f"{path}: setup {setup!r}: expected one of {SETUPS}")
-        data = data["poses"]
+    path, data, truth, header = _pose_file(path, "pose file (the robot pose of each image; see --help)")
+    setup = header.get("setup")
+    if setup is not None and setup not in SETUPS:
+        raise ValueError(f"{path}: setup {setup!r}: expected one of {SETUPS}")
     if not isinstance(data, list):
         raise ValueError(f"{path}: expected a list of {{'image': ..., 'end': ...}} entries, got {type(data).__name__}")
     names, end = [], []

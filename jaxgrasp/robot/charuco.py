@@ -22,13 +22,13 @@ refinement) gives T_cam_board, which the hand-eye solvers take as the marker pos
 from __future__ import annotations
 
 import dataclasses
-import json
 import pathlib
 
 import cv2
 import numpy as np
 
 from jaxgrasp.robot.camera import CameraIntrinsics
+from jaxgrasp.robot.files import read_json_file
 from jaxgrasp.robot.transforms import make_transform
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -138,13 +138,7 @@ def read_intrinsics(path) -> tuple[CameraIntrinsics, np.ndarray]:
 
     (the last is what OpenCV samples and ROS camera_calibration write). Distortion defaults to none.
     """
-    path = pathlib.Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such intrinsics file") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    path, data = read_json_file(path, "intrinsics file")
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a JSON object with fx/fy/cx/cy, K or camera_matrix")
 
