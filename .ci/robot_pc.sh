@@ -19,17 +19,9 @@ trap 'rm -rf "$WORK"' EXIT
 start=$SECONDS
 
 # 1. The export, with the main environment (JAX, torch, onnx).
+# import_torch records the authors' input spec (a 300 px depth crop at 300 px) with the checkpoint.
 python -m train.import_torch --state-dict "$WEIGHTS" --out "$WORK/authors.ckpt" > /dev/null
-python - "$WORK" <<'PY'
-import sys
-from jaxgrasp.checkpoint import load_network, save_variables
-work = sys.argv[1]
-network, variables, _ = load_network(f"{work}/authors.ckpt")
-# The authors trained on 300x300 depth crops: record that input spec (import_torch stores none).
-save_variables(f"{work}/authors300.ckpt", variables, network,
-               config={"use_depth": True, "use_rgb": False, "input_size": 300, "crop_size": 300, "crop": "centre"})
-PY
-python -m train.export --ckpt "$WORK/authors300.ckpt" --format onnx --out "$WORK/authors.onnx" | grep parity
+python -m train.export --ckpt "$WORK/authors.ckpt" --format onnx --out "$WORK/authors.onnx" | grep parity
 
 # 2. The robot PC: the README's robot install, nothing else.
 python3 -m venv "$WORK/robot"
