@@ -26,11 +26,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import pathlib
 import sys
 import time
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+REPO = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+sys.path.insert(1, str(REPO))
 from _common import RESULTS, environment, interleaved, print_environment, stats_ms, table, write_json  # noqa: E402
 
 from jaxgrasp import runtime  # noqa: E402  (imports neither JAX nor torch)
@@ -40,8 +43,8 @@ TORCH_LAYOUTS = ("nchw", "channels_last")
 
 @dataclasses.dataclass(frozen=True)
 class Settings:
-    network: str = "cbam-aspp-squeezenet"  # TrainConfig's default
-    sizes: tuple[int, ...] = (300, 128)
+    network: str | None = None  # the recipe's (TrainConfig's defaults: cbam-aspp-squeezenet, class head, conv10 32)
+    sizes: tuple[int, ...] = (128, 224, 300)
     batches: tuple[int, ...] = (8, 32)
     repeats: int = 3
     warmup: int = 1
@@ -57,86 +60,30 @@ QUICK = Settings(network="squeezenet", sizes=(48,), batches=(2,), repeats=2, war
 
 
 # ------------------------------------------------------------------------------------------ train steps
-def synthetic_batch(batch: int, size: int, seed: int = 0) -> dict:
-    """A training batch of the step's keys: a smooth depth-like image and GG-CNN target maps."""
-    import numpy as np
-    from scipy import ndimage
-
-    from jaxgrasp.grasp import Grasp, render_grasp_maps
-
-    rng = np.random.default_rng(seed)
-    image = np.clip(ndimage.gaussian_filter(rng.normal(size=(batch, size, size, 1)), (0, 3, 3, 0)) * 3, -1, 1)
-    maps = []
-    for _ in range(batch):
-        g = Grasp(rng.uniform(0.3, 0.7) * size, rng.uniform(0.3, 0.7) * size, rng.uniform(-1.5, 1.5),
-                  size * 0.2, size * 0.1)
-        maps.append(render_grasp_maps(g.to_rectangle()[None], (size, size)))
-    out = {"image": image.astype(np.float32)}
-    out.update({k: np.stack([m[k] for m in maps]) for k in ("quality", "cos", "sin", "width")})
-    return out
-
-
-def train_timers(network: str, batch: int, size: int) -> tuple[dict, float]:
-    """Blocking one-step calls ('jax', 'jax-1-device' when there are several, 'torch-nchw',
-    'torch-channels_last'), the JAX step's compile seconds and the devices 'jax' splits the batch over."""
-    import copy
-
+def train_timers(network: str | None, batch: int, size: int) -> tuple[dict, float, int]:
+    """Blocking one-step calls ('jax' on the mesh `fit` would choose, 'jax-1-device' and 'jax-2-devices' where
+    they differ from it, 'torch-nchw', 'torch-channels_last'), the JAX step's compile seconds and the
+    devices 'jax' splits the batch over."""
     import jax
-    import numpy as np
-    import optax
-    import torch
-    import torch.nn.functional as F
+    from _train import jax_step, recipe_model, synthetic_batch, torch_net, torch_step
 
     from jaxgrasp import models
-    from jaxgrasp.torch.convert import jax_to_torch
-    from jaxgrasp.torch.networks import mirror
-    from jaxgrasp.training.state import create_state, make_mesh
-    from jaxgrasp.training.step import make_train_step, put_batch, put_replicated
+    from jaxgrasp.training.state import make_mesh, mesh_devices_for
 
-    model = models.build(network)
+    model, loss, grasp_weight = recipe_model(network)
     variables = models.random_variables(model, 0)
-    lr = 1e-3
-    tx = optax.adam(lr)
-    from jaxgrasp.training.state import devices_for_batch
-
     data = synthetic_batch(batch, size)
-    n_dev = devices_for_batch(batch, len(jax.devices()))
+    n_dev = mesh_devices_for(batch, size, len(jax.devices()))
+    meshes = [("jax", n_dev)] + [(f"jax-{n}-device{'s' if n > 1 else ''}", n) for n in (1, 2)
+                                  if n != n_dev and n <= len(jax.devices()) and batch % n == 0]
     jax_fns, compile_s = {}, None
-    for name, n in [("jax", n_dev)] + ([("jax-1-device", 1)] if n_dev > 1 else []):
-        mesh = make_mesh(n)
-        fresh = jax.tree.map(np.array, variables)  # each state its own buffers: the step donates them
-        box = {"state": put_replicated(create_state(fresh, tx, seed=0), mesh)}
-        on_device = put_batch(data, mesh)
-        start = time.perf_counter()
-        step = make_train_step(model, tx, mesh).lower(box["state"], on_device).compile()
-        compile_s = compile_s or time.perf_counter() - start
-
-        def run_jax(step=step, box=box, on_device=on_device):
-            box["state"], metrics = step(box["state"], on_device)
-            float(metrics["loss"])  # blocks, as the training loop's per-step loss read does
-        jax_fns[name] = run_jax
-
-    nets = {"nchw": mirror(model)}
-    nets["nchw"].load_state_dict(jax_to_torch(variables, model))
-    nets["channels_last"] = copy.deepcopy(nets["nchw"]).to(memory_format=torch.channels_last)
-    x = torch.from_numpy(data["image"].transpose(0, 3, 1, 2).copy())
-    xs = {"nchw": x, "channels_last": x.contiguous(memory_format=torch.channels_last)}
-    targets = [torch.from_numpy(data[k][:, None].copy()) for k in ("quality", "cos", "sin", "width")]
-
-    def torch_step(layout):
-        net = nets[layout].train()
-        opt = torch.optim.Adam(net.parameters(), lr=lr)
-
-        def run():
-            opt.zero_grad(set_to_none=True)
-            outs = net(xs[layout])  # (pos, cos, sin, width): the same four terms as grasp_loss
-            loss = sum(F.mse_loss(o, t) for o, t in zip(outs, targets))
-            loss.backward()
-            opt.step()
-            loss.item()
-        return run
-
-    return {**jax_fns, **{f"torch-{layout}": torch_step(layout) for layout in TORCH_LAYOUTS}}, compile_s, n_dev
+    for name, n in meshes:
+        run, seconds, _ = jax_step(model, loss, data, make_mesh(n), variables)
+        compile_s = compile_s or seconds
+        jax_fns[name] = run
+    torch_fns = {f"torch-{layout}": torch_step(torch_net(model, variables, layout), data, grasp_weight, layout)
+                 for layout in TORCH_LAYOUTS}
+    return {**jax_fns, **torch_fns}, compile_s, n_dev
 
 
 def measure_config(s: Settings, size: int, batch: int) -> dict:
@@ -145,18 +92,83 @@ def measure_config(s: Settings, size: int, batch: int) -> dict:
 
     fns, compile_s, n_dev = train_timers(s.network, batch, size)
     st = {k: stats_ms(v) for k, v in interleaved(fns, s.repeats, s.warmup).items()}
-    ips = {k: batch / (v["median_ms"] / 1e3) for k, v in st.items()}
-    best = max((k for k in ips if k.startswith("torch")), key=ips.get)
-    return {"network": s.network, "size": size, "batch": batch, "compile_s": compile_s, "stats": st,
-            "jax_devices": n_dev, "images_per_s": ips, "best_torch": best,
-            "ratio_jax_over_best_torch": st["jax"]["median_ms"] / st[best]["median_ms"],
-            "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+    return {"network": s.network or "recipe", "size": size, "batch": batch, "compile_s": compile_s, "stats": st,
+            "jax_devices": n_dev, "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+
+
+def summarise(row: dict) -> dict:
+    """images/s of each implementation, the best JAX and the best torch one, and their step-time ratio."""
+    st, batch = row["stats"], row["batch"]
+    row["images_per_s"] = ips = {k: batch / (v["median_ms"] / 1e3) for k, v in st.items()}
+    row["best_torch"] = best_torch = max((k for k in ips if k.startswith("torch")), key=ips.get)
+    row["best_jax"] = best_jax = max((k for k in ips if k.startswith("jax")), key=ips.get)
+    row["ratio_jax_over_best_torch"] = st["jax"]["median_ms"] / st[best_torch]["median_ms"]
+    row["ratio_best_jax_over_best_torch"] = st[best_jax]["median_ms"] / st[best_torch]["median_ms"]
+    return row
+
+
+# ------------------------------------------------------------------------------------ several processes
+def process_child(kind: str, s: Settings, size: int, batch: int, out: str) -> None:
+    """One of the processes of a 'jax-N-processes' (jax.distributed, gloo) or 'torch-ddp-N-processes' (torch
+    DistributedDataParallel, gloo, channels_last) row, started by `train.launch` (JAXGRASP_* variables, one
+    core each): its rows of the batch, the same step; process 0 writes the timings to `out`."""
+    from _train import jax_step, recipe_model, synthetic_batch, torch_net, torch_step
+
+    from jaxgrasp import models
+    from jaxgrasp.training import distributed
+
+    group = distributed.group_from()
+    rank, count = group.process_id, group.num_processes
+    if kind == "jax":
+        distributed.initialize(group)  # before any JAX computation
+    model, loss, grasp_weight = recipe_model(s.network)
+    variables = models.random_variables(model, 0)
+    rows = batch // count
+    data = {k: v[rank * rows:(rank + 1) * rows] for k, v in synthetic_batch(batch, size).items()}
+    compile_s = None
+    if kind == "jax":
+        from jaxgrasp.training.state import make_mesh
+
+        run, compile_s, _ = jax_step(model, loss, data, make_mesh(), variables)
+    else:
+        import torch
+        import torch.distributed as dist
+
+        torch.set_num_threads(runtime.cpu_count())
+        dist.init_process_group("gloo", init_method=f"tcp://{group.coordinator}", rank=rank, world_size=count)
+        net = torch.nn.parallel.DistributedDataParallel(torch_net(model, variables, "channels_last"))
+        run = torch_step(net, data, grasp_weight, "channels_last")
+    seconds = interleaved({"run": run}, s.repeats, s.warmup)["run"]
+    if rank == 0:
+        pathlib.Path(out).write_text(json.dumps({"stats": stats_ms(seconds), "compile_s": compile_s}))
+
+
+def process_rows(s: Settings, size: int, batch: int, child_args: list[str], tmp: pathlib.Path) -> dict:
+    """The rows of N processes x 1 core (N = the cores, when the batch splits N ways): {name: stats}."""
+    from train.launch import launch
+
+    n = runtime.cpu_count()
+    if n < 2 or batch % n:
+        return {}
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(runtime.HOST_DEVICE_FLAG))
+    env = {"XLA_FLAGS": flags, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    found = {}
+    for kind, name in (("jax", f"jax-{n}-processes"), ("torch", f"torch-ddp-{n}-processes")):
+        out = tmp / f"{kind}.json"
+        status = launch(["benchmarks.train_throughput", "--process-child", kind, str(size), str(batch), "--out",
+                         str(out), *child_args], n, env=env, say=lambda *a, **k: None)
+        if status == 0 and out.exists():
+            found[name] = json.loads(out.read_text())["stats"]
+        else:
+            print(f"  size {size}, batch {batch}: {name} failed (exit status {status})", flush=True)
+    return found
 
 
 def train_section(s: Settings, child_args: list[str]) -> list[dict]:
     """Each (size, batch) in a child process of its own, so that a row that runs out of memory (300 px at
     batch 32 needs more than 24 GiB: XLA alone asks for 9.6 GiB of temporaries) becomes a row with the error
-    and the run goes on, and each row starts with the memory of the ones before it given back."""
+    and the run goes on, and each row starts with the memory of the ones before it given back; then the
+    same step in N processes (JAX and torch DDP)."""
     import subprocess
     import tempfile
 
@@ -169,12 +181,14 @@ def train_section(s: Settings, child_args: list[str]) -> list[dict]:
                 print(f"  size {size}, batch {batch}: child process", flush=True)
                 proc = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)
                 if proc.returncode == 0 and out.exists():
-                    rows.append(json.loads(out.read_text()))
+                    row = json.loads(out.read_text())
+                    row["stats"].update(process_rows(s, size, batch, child_args, pathlib.Path(tmp)))
+                    rows.append(summarise(row))
                     continue
             why = (f"killed by signal {-proc.returncode} (9: most likely out of memory)" if proc.returncode < 0
                    else f"exit status {proc.returncode}: {proc.stderr.strip().splitlines()[-1:]}")
             print(f"  size {size}, batch {batch}: {why}", flush=True)
-            rows.append({"network": s.network, "size": size, "batch": batch, "error": why})
+            rows.append({"network": s.network or "recipe", "size": size, "batch": batch, "error": why})
     return rows
 
 
@@ -225,6 +239,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--skip-pipeline", action="store_true", help="skip the grain pipeline section")
     parser.add_argument("--batches", type=int, nargs="+", default=None, help="train-step batch sizes (default 8 32)")
     parser.add_argument("--sizes", type=int, nargs="+", default=None, help="train-step input sizes (default 300 128)")
+    parser.add_argument("--process-child", nargs=3, default=None, help=argparse.SUPPRESS)  # one of N processes
     parser.add_argument("--one", type=int, nargs=2, metavar=("SIZE", "BATCH"), default=None,
                         help=argparse.SUPPRESS)  # the child process of one train-step row: writes it to --out
     args = parser.parse_args(argv)
@@ -243,6 +258,9 @@ def main(argv=None) -> dict:
         s = dataclasses.replace(s, batches=tuple(args.batches))
     if args.sizes:
         s = dataclasses.replace(s, sizes=tuple(args.sizes))
+    if args.process_child:
+        kind, size, batch = args.process_child
+        return process_child(kind, s, int(size), int(batch), args.out)
     if args.one:
         row = measure_config(s, *args.one)
         pathlib.Path(args.out).write_text(json.dumps(row))
@@ -257,16 +275,19 @@ def main(argv=None) -> dict:
                     "settings": dataclasses.asdict(s)}
     start = time.perf_counter()
 
-    print(f"\n== train step, {s.network}, Adam, sum of four MSE terms, train mode ==")
+    print(f"\n== train step, {s.network or 'the recipe network (cbam-aspp-squeezenet, class head, conv10 of 32)'}, "
+          "Adam, grasp_loss (grasp_weight 40), train mode ==")
     result["train_step"] = rows = train_section(s, child_args)
     print(table([{"size": r["size"], "batch": r["batch"], "impl": k, **v, "img_s": r["images_per_s"][k],
                   "ratio": r["ratio_jax_over_best_torch"] if k == "jax" else None,
+                  "best": r["ratio_best_jax_over_best_torch"] if k == r["best_jax"] else None,
                   "compile_s": r["compile_s"] if k == "jax" else None,
                   "rss": r["peak_rss_gib"] if k == "jax" else None}
                  for r in rows for k, v in r.get("stats", {}).items()],
                 [("size", "size", "d"), ("B", "batch", "d"), ("impl", "impl", ""), ("median ms", "median_ms", ".1f"),
                  ("q1", "q1_ms", ".1f"), ("q3", "q3_ms", ".1f"), ("min", "min_ms", ".1f"), ("max", "max_ms", ".1f"),
                  ("img/s", "img_s", ".1f"), ("jax/best torch (time)", "ratio", ".2f"),
+                 ("best jax/best torch", "best", ".2f"),
                  ("compile s", "compile_s", ".1f"), ("peak GiB (row)", "rss", ".1f")]))
     for r in rows:
         if "error" in r:

@@ -205,3 +205,29 @@ def test_real_cornell_samples_make_a_batch(real_data):
     assert batch["image"].shape == (2, 96, 96, 4) and np.isfinite(batch["image"]).all()
     assert batch["num_rectangles"].tolist() == [3, 3] and (batch["quality"].sum(axis=(1, 2)) > 0).all()
     assert np.abs(batch["image"][..., 0]).max() <= 1.0
+
+
+def test_shards_of_every_batch_make_the_one_process_batches():
+    """Shard i of n holds rows [i*B/n, (i+1)*B/n) of each global batch, with the same random draws (a run of
+    several processes); the state of one shard's iterator resumes every shard (they advance together)."""
+    reader = MemoryReader()
+    whole, _ = take(make_loader(reader, None, cfg(), train=True), 4)
+    shards = [take(make_loader(reader, None, cfg(shard_index=i, shard_count=2), train=True), 4, state_after=2)
+              for i in range(2)]
+    for b, batch in enumerate(whole):
+        for key, value in batch.items():
+            np.testing.assert_array_equal(np.concatenate([s[0][b][key] for s in shards]), value, err_msg=key)
+    assert shards[0][1] == shards[1][1]
+    with iter(make_loader(reader, None, cfg(shard_index=1, shard_count=2), train=True)) as it:
+        it.set_state(shards[0][1])
+        np.testing.assert_array_equal(next(it)["image"], shards[1][0][2]["image"])
+    evaluation = cfg(batch_size=8, pad_remainder=True)  # 12 samples: one full batch and one padded
+    loaders = [make_loader(reader, None, dataclasses.replace(evaluation, shard_index=i, shard_count=2), train=False)
+               for i in range(2)]
+    whole = list(make_loader(reader, None, evaluation, train=False))
+    parts = [list(loader) for loader in loaders]
+    assert len(loaders[0]) == len(whole) == len(parts[0]) == len(parts[1]) == 2
+    for b, batch in enumerate(whole):
+        np.testing.assert_array_equal(np.concatenate([p[b]["index"] for p in parts]), batch["index"])
+    with pytest.raises(ValueError, match="partial batch"):
+        make_loader(reader, None, dataclasses.replace(evaluation, pad_remainder=False, shard_count=2), train=False)

@@ -35,6 +35,7 @@ import json
 import pathlib
 from typing import TYPE_CHECKING
 
+from jaxgrasp.training import distributed
 from jaxgrasp.training.config import TrainConfig, add_flags, from_args
 
 if TYPE_CHECKING:  # reading one imports orbax: after flag parsing, so --help stays instant
@@ -57,7 +58,9 @@ def parse(argv=None) -> tuple[TrainConfig, Checkpoint | None]:
     parser = argparse.ArgumentParser(prog="python -m train.finetune", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flags(parser, defaults=FINETUNE_DEFAULTS, default_notes=NOTES)
+    distributed.add_flags(parser)
     args = parser.parse_args(argv)
+    distributed.initialize_from_args(args)  # several processes: jax.distributed, before any JAX computation
     if args.init is not None and not pathlib.Path(args.init).is_dir():
         parser.error(f"--init {args.init}: no such checkpoint directory (write one with python -m train.pretrain "
                      "or python -m train.import_torch, or pass --init none to train from scratch)")
@@ -89,6 +92,8 @@ def main(argv=None):
     figure = result.log_dir / "predictions.png"
     metrics = evaluate_checkpoint(result.ckpt_dir, step="latest", split="val", figure=figure, figure_samples=6,
                                   split_file=str(result.log_dir / "split.json"), progress=False)
+    if not distributed.is_main():
+        return result, metrics
     (result.log_dir / "final_metrics.json").write_text(json.dumps(metrics, indent=1))
     print(f"done in {result.seconds / 60:.1f} min, {result.train_images_per_s:.1f} training images/s")
     print(f"final checkpoint (step {int(result.state.step)}, epoch {config.epochs}) on the test split: "

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 
+from jaxgrasp.training import distributed
 from jaxgrasp.training.config import add_flags, from_args
 
 
@@ -15,10 +16,15 @@ def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m train.pretrain", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flags(parser)
-    config = from_args(parser.parse_args(argv))
+    distributed.add_flags(parser)
+    args = parser.parse_args(argv)
+    config = from_args(args)
+    distributed.initialize_from_args(args)  # several processes: jax.distributed, before any JAX computation
     from jaxgrasp.training.loop import fit  # after flag parsing, so --help stays instant
 
     result = fit(config)
+    if not distributed.is_main():
+        return result
     final = result.metrics.get("val_accuracy", float("nan"))
     print(f"done in {result.seconds / 60:.1f} min: final val accuracy {final:.3f}"
           f" (best {result.best_accuracy:.3f} at step {result.best_step}), "

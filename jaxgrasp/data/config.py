@@ -50,6 +50,8 @@ class PipelineConfig:
     max_bad_fraction: float = 0.1  # stop when more than this fraction of the split fails to load
     read_threads: int = 1  # threads per process reading batches ahead (0: none)
     prefetch_batches: int = 2  # batches buffered per process
+    shard_index: int = 0  # this process's share of every global batch (a run of several processes) ...
+    shard_count: int = 1  # ... of shard_count: rows [index * B/count, (index + 1) * B/count) of each batch
 
     def __post_init__(self):
         if self.input_size < 1 or (self.crop_size is not None and self.crop_size < 1):
@@ -73,6 +75,9 @@ class PipelineConfig:
             raise ValueError(f"num_epochs must be >= 1 or None (forever), got {self.num_epochs}")
         if not 0 <= self.max_bad_fraction <= 1:
             raise ValueError(f"max_bad_fraction must be in [0, 1], got {self.max_bad_fraction}")
+        if self.shard_count < 1 or not 0 <= self.shard_index < self.shard_count or self.batch_size % self.shard_count:
+            raise ValueError(f"shard {self.shard_index} of {self.shard_count}: need 0 <= index < count and a batch "
+                             f"size ({self.batch_size}) that the count divides")
         if not 0 <= self.seed < 2**32:
             raise ValueError(f"seed must be in [0, 2**32), got {self.seed}")
 

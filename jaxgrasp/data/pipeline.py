@@ -218,6 +218,23 @@ def _seeds(seed: int) -> tuple[int, int]:
     return int(shuffle_seed), int(map_seed)
 
 
+def _batches(ds: grain.MapDataset, config: PipelineConfig, num_records: int | None) -> grain.MapDataset:
+    """Records -> this process's batches. One process: batches of `batch_size`. Shard i of n: rows
+    [i * B/n, (i + 1) * B/n) of every global batch B. The records are mapped before the split, so each
+    record's random draws come from its global position (grain seeds a `RandomMap` by the index in the
+    dataset it maps) and the union of the shards is the one-process batch sequence, whatever n is. The
+    dataset is lazy: a process loads only its own records."""
+    if config.shard_count == 1:
+        return ds.batch(config.batch_size, drop_remainder=config.drop_remainder)
+    if num_records is not None:
+        whole = num_records // config.batch_size * config.batch_size
+        if whole != num_records and not config.drop_remainder:
+            raise ValueError(f"make_loader: {num_records} records end in a partial batch of {config.batch_size}, "
+                             "which cannot be split over processes: pad_remainder=True or drop_remainder=True")
+        ds = ds[:whole]
+    return ds.batch(config.batch_size // config.shard_count)[config.shard_index::config.shard_count]
+
+
 def make_loader(reader, indices: Sequence[int] | None, config: PipelineConfig, *, train: bool) -> GraspLoader:
     """Batches of `reader`'s samples `indices` (None: all), transformed per `config`.
 
@@ -250,7 +267,7 @@ def make_loader(reader, indices: Sequence[int] | None, config: PipelineConfig, *
             ds = grain.MapDataset.concatenate([ds, grain.MapDataset.source([-1] * padding)])
             num_records += padding
     ds = ds.random_map(LoadRecord(reader, indices, config, augment=train), seed=map_seed)
-    ds = ds.batch(config.batch_size, drop_remainder=config.drop_remainder)
+    ds = _batches(ds, config, num_records)
     num_batches = None
     if num_records is not None:
         num_batches = (num_records // config.batch_size if config.drop_remainder

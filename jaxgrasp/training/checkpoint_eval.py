@@ -14,10 +14,11 @@ from jaxgrasp.data.config import PipelineConfig
 from jaxgrasp.data.pipeline import make_loader
 from jaxgrasp.decode import decode_distance
 from jaxgrasp.figures import prediction_figure
+from jaxgrasp.training import distributed
 from jaxgrasp.training.config import TrainConfig
 from jaxgrasp.training.data import dataset_and_split
 from jaxgrasp.training.evaluate import evaluate
-from jaxgrasp.training.state import make_mesh
+from jaxgrasp.training.state import batch_sharded, make_mesh
 from jaxgrasp.training.step import make_eval_step, put_batch, put_replicated
 
 
@@ -52,18 +53,20 @@ def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", s
     indices = list(range(len(reader))) if every else data_split.indices(reader, split)
     model = models.build(network["name"], **network["options"])
     mesh = make_mesh(config.num_devices, batch_size=config.batch_size)
-    loader = make_loader(reader, indices, PipelineConfig.from_train(config), train=False)
+    shard_index, shard_count = distributed.process_shard(batch_sharded(mesh), config.batch_size)
+    loader = make_loader(reader, indices, PipelineConfig.from_train(config, shard_index=shard_index,
+                                                                    shard_count=shard_count), train=False)
     metrics, records = evaluate(make_eval_step(model, mesh, loss=config.loss_fn()), put_replicated(variables, mesh),
                                 loader, lambda b: put_batch(b, mesh), top_k=config.top_k,
                                 min_distance=decode_distance(config.input_size, config.crop_size),
                                 keep_images=figure_samples if figure else 0, iou_threshold=config.iou_threshold)
     metrics.update({"checkpoint": str(pathlib.Path(ckpt).absolute()), "network": network["name"],
                     "split": "all" if every else split, "samples": len(indices), "iou_threshold": config.iou_threshold})
-    if figure:
+    if figure and distributed.is_main():
         rows = [dict(r, caption=_caption(reader.names[r["index"]], r)) for r in records if "image" in r]
         rows = rows[:figure_samples]
         metrics["figure"] = str(prediction_figure(rows, figure, title=f"{network['name']} on {config.dataset}"))
-    if jacquard_output:
+    if jacquard_output and distributed.is_main():
         from jaxgrasp.training.predictions import write_jacquard_output
 
         metrics["jacquard_output"] = str(write_jacquard_output(jacquard_output, reader, records, config))

@@ -37,11 +37,13 @@ from __future__ import annotations
 import time
 from typing import Callable, Iterable
 
-import jax
 import numpy as np
 
 from jaxgrasp.decode import decode_maps, grasp_maps
 from jaxgrasp.grasp import Grasp, grasp_correct, rectangle_iou, rectangles_to_grasps, wrap_angle
+from jaxgrasp.training.distributed import gather_batch, to_host
+
+SCORED = ("num_rectangles", "rectangles", "object_ids", "index", "valid")  # the batch fields `score_batch` reads
 
 
 def diagnose_grasp(grasp: Grasp, truths: np.ndarray, iou_threshold: float = 0.25,
@@ -152,11 +154,12 @@ def evaluate(eval_step: Callable, variables: dict, batches: Iterable[dict], put:
             break
         start = time.perf_counter()
         maps, batch_losses = eval_step(variables, put(batch))
-        maps = jax.device_get(maps)
+        maps = to_host(maps)  # the whole batch's maps, also when it spans several processes
         seconds += time.perf_counter() - start
         images += maps["quality"].shape[0]
-        for k, v in jax.device_get(batch_losses).items():
+        for k, v in to_host(batch_losses).items():
             losses.setdefault(k, []).append(float(v))
+        batch = gather_batch({k: v for k, v in batch.items() if k in SCORED or (keep_images and k == "image")})
         records.extend(score_batch(maps, batch, top_k=top_k, min_distance=min_distance,
                                    keep_images=len(records) < keep_images, iou_threshold=iou_threshold))
     if not records:

@@ -11,20 +11,29 @@ TB_TAGS = {"train_loss": "loss/train_loss", "val_loss": "loss/val_loss", "val_ac
 
 
 class MetricsLog:
-    def __init__(self, log_dir: pathlib.Path, *, resume: bool = False):
-        self.dir = pathlib.Path(log_dir)
-        self.dir.mkdir(parents=True, exist_ok=True)
-        self.jsonl = self.dir / "metrics.jsonl"
-        if not resume and self.jsonl.exists():
-            self.jsonl.unlink()
-        self.rows: list[dict] = [json.loads(line) for line in self.jsonl.read_text().splitlines()] \
-            if self.jsonl.exists() else []
-        from tensorboardX import SummaryWriter  # light; keeps tensorboardX out of library imports
+    """`writes=False` (the processes other than 0 of a run of several): the rows are kept in memory and read
+    back on resume, nothing is written."""
 
-        self._tb = SummaryWriter(str(self.dir / "tensorboard"))
+    def __init__(self, log_dir: pathlib.Path, *, resume: bool = False, writes: bool = True):
+        self.dir = pathlib.Path(log_dir)
+        self.jsonl = self.dir / "metrics.jsonl"
+        self.writes = writes
+        if writes:
+            self.dir.mkdir(parents=True, exist_ok=True)
+            if not resume and self.jsonl.exists():
+                self.jsonl.unlink()
+        self.rows: list[dict] = [json.loads(line) for line in self.jsonl.read_text().splitlines()] \
+            if resume and self.jsonl.exists() else []
+        self._tb = None
+        if writes:
+            from tensorboardX import SummaryWriter  # light; keeps tensorboardX out of library imports
+
+            self._tb = SummaryWriter(str(self.dir / "tensorboard"))
 
     def write(self, row: dict) -> None:
         self.rows.append(row)
+        if not self.writes:
+            return
         with self.jsonl.open("a") as fh:
             fh.write(json.dumps(row) + "\n")
         step = int(row.get("epoch", len(self.rows)))
@@ -34,9 +43,12 @@ class MetricsLog:
         self._tb.flush()
 
     def close(self) -> None:
-        self._tb.close()
+        if self._tb is not None:
+            self._tb.close()
 
     def plot(self, path: pathlib.Path | None = None, title: str = "") -> pathlib.Path:
+        if not self.writes:
+            return path or self.dir / "curves.png"
         from jaxgrasp.figures import plot_curves  # matplotlib only when a figure is drawn
 
         return plot_curves(self.rows, path or self.dir / "curves.png", title=title)

@@ -31,12 +31,13 @@ from jaxgrasp.data.config import PipelineConfig
 from jaxgrasp.data.pipeline import make_loader
 from jaxgrasp.decode import decode_distance
 from jaxgrasp.frames import input_spec_from_config
+from jaxgrasp.training import distributed
 from jaxgrasp.training.config import TrainConfig
 from jaxgrasp.training.data import dataset_and_split
 from jaxgrasp.training.evaluate import evaluate
 from jaxgrasp.training.logs import MetricsLog
 from jaxgrasp.training.optim import learning_rate, make_optimizer
-from jaxgrasp.training.state import TrainState, create_state, make_mesh
+from jaxgrasp.training.state import TrainState, batch_sharded, create_state, make_mesh
 from jaxgrasp.training.step import make_eval_step, make_train_step, put_batch, put_replicated
 
 
@@ -73,20 +74,27 @@ def fit(config: TrainConfig, *, say=print, init: Checkpoint | None = None) -> Ru
     """Train per `config`; returns where everything went and the final metrics.
 
     `init`: the `config.init` checkpoint when the caller has read it already (`train.finetune` reads it for
-    its defaults), so that a run opens it once."""
+    its defaults), so that a run opens it once.
+
+    In a run of several processes (`jaxgrasp.training.distributed`) every process calls `fit` with the same
+    config; only process 0 prints (`say`), writes logs and figures; all take part in the checkpoint saves."""
     config.validate()
     start = time.perf_counter()
+    main = distributed.is_main()
+    say = say if main else _silent
 
     # -- setup: data, devices, network, transfer, optimiser, checkpoints, logs
     reader, split = dataset_and_split(config, say=say)
     train_idx, val_idx = split.indices(reader, "train"), split.indices(reader, "val")
-    mesh = make_mesh(config.num_devices, batch_size=config.batch_size)
+    mesh = make_mesh(config.num_devices, batch_size=config.batch_size, input_size=config.input_size)
     if config.batch_size % mesh.devices.size:
         raise ValueError(f"--batch-size {config.batch_size} does not split over {mesh.devices.size} devices")
     resuming = config.resume and latest_step(config.ckpt_dir) is not None
-    if not resuming:
+    distributed.barrier("fit: checkpoints looked up")
+    if not resuming and main:
         for old, new in set_aside(config.ckpt_dir, config.log_dir):
             say(f"{old} held an earlier run: moved it to {new} (--resume continues a run instead)")
+    distributed.barrier("fit: earlier run set aside")
     if config.init and init is None:
         init = read_checkpoint(config.init, variables=not resuming)  # a resumed run restores its own
     model = build_model(config, init.network if init else None)
@@ -99,9 +107,11 @@ def fit(config: TrainConfig, *, say=print, init: Checkpoint | None = None) -> Ru
     state = create_state(plan.variables, tx, config.seed)
 
     store = CheckpointStore(config.ckpt_dir, keep_best=config.keep_best)
-    log = MetricsLog(config.log_dir, resume=config.resume)
-    split.save(config.log_dir / "split.json")
-    data = PipelineConfig.from_train(config)
+    log = MetricsLog(config.log_dir, resume=config.resume, writes=main)
+    if main:
+        split.save(config.log_dir / "split.json")
+    shard_index, shard_count = distributed.process_shard(batch_sharded(mesh), config.batch_size)
+    data = PipelineConfig.from_train(config, shard_index=shard_index, shard_count=shard_count)
     train_iter = iter(make_loader(reader, train_idx, data, train=True))
     val_loader = make_loader(reader, val_idx, data, train=False)
     first_epoch = 0
@@ -128,7 +138,7 @@ def fit(config: TrainConfig, *, say=print, init: Checkpoint | None = None) -> Ru
     min_distance = decode_distance(config.input_size, config.crop_size)
     origin = f" from {config.init}" if config.init else ""
     say(f"training {config.network}{origin} on {len(train_idx)} samples, validating on {len(val_idx)} "
-        f"({config.dataset}, {config.input_size}px, {mesh.devices.size} device(s)); checkpoints -> "
+        f"({config.dataset}, {config.input_size}px, {mesh.devices.size} device(s){_processes()}); checkpoints -> "
         f"{config.ckpt_dir}")
 
     # -- epochs: train steps, evaluation, save
@@ -150,8 +160,8 @@ def fit(config: TrainConfig, *, say=print, init: Checkpoint | None = None) -> Ru
                    **val_metrics, "epoch_seconds": epoch_seconds,
                    "lr": learning_rate(config, total_steps, int(state.step))}
             log.write(row)
-            store.save(int(state.step), variables=jax.device_get(state.variables), network=network,
-                       train=jax.device_get(state.train_items()), config=dataclasses.asdict(config),
+            store.save(int(state.step), variables=distributed.to_host(state.variables), network=network,
+                       train=distributed.to_host(state.train_items()), config=dataclasses.asdict(config),
                        data={"train_iterator": train_iter.get_state()}, input=input_spec.to_dict(),
                        metrics={"val_accuracy": val_metrics["val_accuracy"]})
             say(f"epoch {epoch + 1}/{config.epochs}: train loss {row['train_loss']:.4f}, "
@@ -186,7 +196,7 @@ def _train_epoch(train_step, state: TrainState, train_iter, mesh, config: TrainC
                  store: CheckpointStore) -> tuple[TrainState, list[float]]:
     """`config.batches_per_epoch` steps; the losses, checked finite (else `NonFiniteLossError`)."""
     losses = []
-    bar = _progress(config, epoch)
+    bar = _progress(config, epoch) if distributed.is_main() else None
     batch = next(train_iter) if config.batches_per_epoch else None
     for i in range(config.batches_per_epoch):
         state, metrics = train_step(state, put_batch(batch, mesh))
@@ -206,6 +216,14 @@ def _train_epoch(train_step, state: TrainState, train_iter, mesh, config: TrainC
     if bar is not None:
         bar.close()
     return state, losses
+
+
+def _processes() -> str:
+    return f" in {jax.process_count()} processes" if jax.process_count() > 1 else ""
+
+
+def _silent(*_args, **_kw) -> None:
+    pass
 
 
 def _progress(config: TrainConfig, epoch: int):
