@@ -104,3 +104,11 @@ def write_json(result: dict, path: str | pathlib.Path) -> pathlib.Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2, default=float) + "\n")
     return path
+
+
+def finish(result: dict, name: str, out: str | None, start: float) -> dict:
+    """Record the run's seconds, write `out` (default results/<name>[-quick].json), say where."""
+    result["seconds"] = time.perf_counter() - start
+    path = write_json(result, out or RESULTS / f"{name}{'-quick' if result.get('quick') else ''}.json")
+    print(f"\nwrote {path} ({result['seconds']:.0f} s)")
+    return result

@@ -40,6 +40,7 @@ from _common import RESULTS, environment, interleaved, print_environment, stats_
 from jaxgrasp import runtime  # noqa: E402  (imports neither JAX nor torch)
 
 NETWORKS = ("squeezenet", "cbam-squeezenet", "cbam-aspp-squeezenet")
+RECIPE = "recipe"  # the network train.pretrain trains (TrainConfig's defaults); "recipe:NAME": NAME with its head
 SCALING_NETWORK = "cbam-aspp-squeezenet"
 TORCH_LAYOUTS = ("nchw", "channels_last")
 
@@ -62,13 +63,16 @@ class Settings:
     malloc_repeats: int = 15
     malloc_rounds: int = 2
     scaling_network: str = SCALING_NETWORK
+    detector_network: str = RECIPE
+    detector_sizes: tuple[int, ...] = (224, 300)
     warmup: int = 3
 
 
 QUICK = Settings(size=64, batches=(1, 2), networks=("squeezenet",), repeats=2, scaling_sizes=((32, 32), (64, 64)),
                  matmul_n=256, decode_batch=2, decode_repeats=2, min_distance=5, frame=(120, 160),
                  detect_input_sizes=(64,), malloc_size=32, malloc_repeats=3, malloc_rounds=1,
-                 scaling_network="squeezenet", warmup=2)
+                 scaling_network="squeezenet", detector_network="recipe:squeezenet", detector_sizes=(64,),
+                 warmup=2)
 MALLOC_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(runtime.TRIM_THRESHOLD)}
 
 
@@ -95,7 +99,12 @@ class Bench:
             from jaxgrasp.torch.convert import jax_to_torch
             from jaxgrasp.torch.networks import mirror
 
-            model = self.models.build(name)
+            if name.startswith(RECIPE):
+                from _train import recipe_model
+
+                model = recipe_model(name.partition(":")[2] or None)[0]
+            else:
+                model = self.models.build(name)
             variables = self.jax.device_put(self.models.random_variables(model, 0))
             net = mirror(model)
             net.load_state_dict(jax_to_torch(variables, model))
@@ -342,10 +351,10 @@ def detect_section(bench: Bench, s: Settings) -> dict:
     return out
 
 
-def scaling_section(bench: Bench, s: Settings) -> list[dict]:
-    name = s.scaling_network
+def scaling_section(bench: Bench, s: Settings, name: str | None = None, sizes=None) -> list[dict]:
+    name = name or s.scaling_network
     rows = []
-    for h, w in s.scaling_sizes:
+    for h, w in sizes or s.scaling_sizes:
         shape = (1, h, w, 1)
         _, compile_s, flops = bench.forward(name, shape)
         st = {k: stats_ms(v) for k, v in interleaved(bench.timers(name, shape), s.repeats, s.warmup).items()}
@@ -493,6 +502,18 @@ def main(argv=None) -> dict:
                      ("median ms", "median_ms", ".2f"),
                      ("q1", "q1_ms", ".2f"), ("q3", "q3_ms", ".2f"), ("ms/Mpx", "ms_mpx", ".1f")]))
         lap("scaling")
+
+        print(f"\n== the detector ({s.detector_network}: TrainConfig's network, BatchNorms folded), batch 1 ==")
+        result["detector"] = dr = scaling_section(bench, s, s.detector_network, [(z, z) for z in s.detector_sizes])
+        for r in dr:
+            r["ratio_jax_folded_over_torch_channels_last"] = (r["stats"]["jax-folded"]["median_ms"]
+                                                              / r["stats"]["torch-channels_last"]["median_ms"])
+        print(table([{"size": r["height"], "impl": k, **v,
+                      "ratio": r["ratio_jax_folded_over_torch_channels_last"] if k == "jax-folded" else None}
+                     for r in dr for k, v in r["stats"].items()],
+                    [("size", "size", "d"), ("impl", "impl", ""), ("median ms", "median_ms", ".2f"),
+                     ("q1", "q1_ms", ".2f"), ("q3", "q3_ms", ".2f"), ("folded/torch channels_last", "ratio", ".2f")]))
+        lap("detector")
     if not args.skip_malloc:
         print(f"\n== glibc malloc tuning ({s.scaling_network}, {s.malloc_size}x{s.malloc_size}, batch 1, "
               f"child processes, median of {s.malloc_rounds} round(s)) ==")

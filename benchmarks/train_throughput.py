@@ -34,7 +34,7 @@ import time
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
 sys.path.insert(1, str(REPO))
-from _common import RESULTS, environment, interleaved, print_environment, stats_ms, table, write_json  # noqa: E402
+from _common import environment, finish, interleaved, print_environment, stats_ms, table  # noqa: E402
 
 from jaxgrasp import runtime  # noqa: E402  (imports neither JAX nor torch)
 
@@ -307,10 +307,7 @@ def main(argv=None) -> dict:
         verdicts = [f"{p['input_size']}px/{p['workers']}w: {p['bound']}" for p in prow if "bound" in p]
         if verdicts:
             print("bound (pipeline vs the JAX step's best img/s at that size): " + ", ".join(verdicts))
-    result["seconds"] = time.perf_counter() - start
-    out = args.out or RESULTS / ("train_throughput-quick.json" if args.quick else "train_throughput.json")
-    print(f"\nwrote {write_json(result, out)} ({result['seconds']:.0f} s)")
-    return result
+    return finish(result, "train_throughput", args.out, start)
 
 
 if __name__ == "__main__":

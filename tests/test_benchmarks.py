@@ -58,6 +58,8 @@ def test_inference_quick(tmp_path):
         assert "error" not in r["detect"], r["detect"].get("error")
         assert r["detect"]["rows"] and STATS <= set(r["detect"]["rows"][0])
     assert [(s["height"], s["width"]) for s in r["scaling"]] == [(32, 32), (64, 64)]
+    (detector,) = r["detector"]  # the recipe's head (quick: on squeezenet), folded, against channels_last
+    assert detector["network"] == "recipe:squeezenet" and detector["ratio_jax_folded_over_torch_channels_last"] > 0
     m = r["malloc"]["configs"]
     assert set(m) == {"stock glibc", "env MALLOC_*", "mallopt in-process"}
     assert m["stock glibc"]["allocator"] == "glibc (defaults)"
@@ -70,11 +72,31 @@ def test_train_throughput_quick(tmp_path):
     r = run_quick("train_throughput", tmp_path)
     assert r["benchmark"] == "train_throughput" and ENV_KEYS <= set(r["environment"])
     (row,) = r["train_step"]
-    # The script starts one XLA host device per core: 'jax' splits the batch of 2 over them, the extra row
-    # runs the same step on one device (absent on a 1-core machine).
-    impls = IMPLS | ({"jax-1-device"} if row["jax_devices"] > 1 else set())
-    assert row["jax_devices"] == min(2, len(os.sched_getaffinity(0)))
-    assert set(row["stats"]) == impls and set(row["images_per_s"]) == impls
+    # The script starts one XLA host device per core: 'jax' splits the batch of 2 over them (48 px: `fit`'s
+    # rule splits), the extra row runs the same step on one device, and on 2 cores the same step runs in 2
+    # processes of one core each, JAX (jax.distributed) and torch DDP (all absent on a 1-core machine).
+    cores = len(os.sched_getaffinity(0))
+    several = {"jax-1-device", "jax-2-processes", "torch-ddp-2-processes"} if cores == 2 else set()
+    assert row["jax_devices"] == min(2, cores) and row["network"] == "squeezenet"
+    assert IMPLS | several <= set(row["stats"]) and set(row["images_per_s"]) == set(row["stats"])
     assert row["compile_s"] > 0 and all(v > 0 for v in row["images_per_s"].values())
+    assert row["best_jax"].startswith("jax") and row["ratio_best_jax_over_best_torch"] > 0
     assert [p["workers"] for p in r["pipeline"]] == [0, 1, 2]
     assert all(p["images_per_s"] > 0 and p["bound"] in ("data", "compute") for p in r["pipeline"])
+
+
+def test_gpu_quick(tmp_path):
+    """benchmarks/gpu.sh's run (the recipe's network, here squeezenet with its head at 64 px) on the CPU."""
+    pytest.importorskip("torch")
+    out = tmp_path / "gpu.json"
+    proc = subprocess.run(["bash", str(BENCH / "gpu.sh"), "--quick", "--threads", "1", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["benchmark"] == "gpu" and ENV_KEYS <= set(r["environment"]) and not r["skipped"]
+    assert [(row["what"], row["batch"]) for row in r["rows"]] == [("forward", 1), ("forward", 2), ("train", 2)]
+    for row in r["rows"]:
+        jax_impl = "jax" if row["what"] == "train" else "jax-folded"
+        assert set(row["stats"]) == {jax_impl, "torch-nchw", "torch-channels_last"} and row["compile_s"] > 0
+        assert all(STATS <= set(v) for v in row["stats"].values())
+    assert "wrote" in proc.stdout and "img/s" in proc.stdout
