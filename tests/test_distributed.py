@@ -20,7 +20,10 @@ from jaxgrasp.data.synthetic import generate_dataset
 from jaxgrasp.training import distributed
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-TIMEOUT = 420  # seconds for one run of a few tiny steps, start-up and compilation included (slow CI machines)
+# seconds for one run of a few tiny steps, start-up and compilation included (about 30 s on an idle 2-core
+# machine); a loaded machine can raise it with JAXGRASP_TEST_TIMEOUT
+TIMEOUT = int(os.environ.get("JAXGRASP_TEST_TIMEOUT", "420"))
+STARTED: list = []  # every process the module starts, killed at its end whatever happened
 TINY = ["--network", "squeezenet", "--head", "regression", "--input-size", "64", "--crop-size", "200",
         "--batch-size", "4", "--epochs", "3", "--batches-per-epoch", "3", "--val-batches", "1",
         "--lr-schedule", "constant", "--no-progress", "--seed", "1", "--dataset", "cornell"]
@@ -35,8 +38,19 @@ def _env(devices: int) -> dict:
 
 
 def _start(command: list[str], env: dict, log: pathlib.Path) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", *command], env=env, cwd=REPO, stdout=log.open("w"),
-                            stderr=subprocess.STDOUT)
+    process = subprocess.Popen([sys.executable, "-m", *command], env=env, cwd=REPO, stdout=log.open("w"),
+                               stderr=subprocess.STDOUT, start_new_session=True)
+    STARTED.append(process)
+    return process
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _kill_leftovers():
+    yield
+    for process in STARTED:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)  # its session: train.launch's processes too
+            process.wait()
 
 
 def _finish(process: subprocess.Popen, log: pathlib.Path, *, ok: bool = True) -> str:

@@ -22,6 +22,12 @@ import time
 from jaxgrasp.runtime import cpu_count
 from jaxgrasp.training.distributed import ENV
 
+# `python -m MODULE ARGS` pinned to its cores first (in the child: no preexec_fn, whose fork is unsafe in a
+# parent that has started JAX's threads, as the benchmarks have)
+_BOOT = ("import os, runpy, sys; module, share = sys.argv[1], eval(sys.argv[2]); "
+         "share and os.sched_setaffinity(0, share); sys.argv = [module] + sys.argv[3:]; "
+         "runpy.run_module(module, run_name='__main__', alter_sys=True)")
+
 
 def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket() as s:
@@ -59,8 +65,7 @@ def launch(command: list[str], processes: int, *, host: str = "127.0.0.1", port:
         child_env = {**os.environ, **(env or {}), ENV["coordinator"]: address, ENV["num_processes"]: str(processes),
                      ENV["process_id"]: str(i)}
         share = shares[i]
-        preexec = (lambda share=share: os.sched_setaffinity(0, share)) if share else None
-        children.append(subprocess.Popen([sys.executable, "-m", module, *args], env=child_env, preexec_fn=preexec))
+        children.append(subprocess.Popen([sys.executable, "-c", _BOOT, module, repr(share), *args], env=child_env))
         say(f"train.launch: process {i}/{processes} pid {children[-1].pid}"
             f"{f' on cores {share}' if share else ''}, coordinator {address}", flush=True)
     previous = signal.signal(signal.SIGTERM, _terminated) if _main_thread() else None
