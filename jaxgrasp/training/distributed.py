@@ -33,6 +33,8 @@ import time
 
 logger = logging.getLogger(__name__)
 
+COLLECTIVE_FLAG = "--xla_cpu_collective_timeout_seconds"
+COLLECTIVE_TIMEOUT = 900  # seconds a CPU collective waits for the slowest process (first step: its compile)
 DEFAULT_TIMEOUT = 120  # seconds a process waits for the coordinator (and JAX for all processes to register)
 ENV = {"coordinator": "JAXGRASP_COORDINATOR", "num_processes": "JAXGRASP_NUM_PROCESSES",
        "process_id": "JAXGRASP_PROCESS_ID", "timeout": "JAXGRASP_INIT_TIMEOUT"}
@@ -129,6 +131,7 @@ def initialize(group: ProcessGroup | None) -> bool:
     any JAX computation. Returns whether this is a run of several processes."""
     if group is None:
         return False
+    _collective_timeout(max(COLLECTIVE_TIMEOUT, group.timeout))
     import jax
 
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
@@ -143,6 +146,15 @@ def initialize(group: ProcessGroup | None) -> bool:
         jax.distributed.initialize(group.coordinator, group.num_processes, group.process_id,
                                    initialization_timeout=group.timeout)
     return jax.process_count() > 1
+
+
+def _collective_timeout(seconds: int) -> None:
+    """XLA's CPU collectives wait 30 s by default for every process to reach the first one (gloo's set-up);
+    processes that compile at different speeds (a loaded machine, a cold cache) miss that. Set before JAX
+    starts its backend, unless XLA_FLAGS already sets it."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if COLLECTIVE_FLAG not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {COLLECTIVE_FLAG}={int(seconds)}".strip()
 
 
 def initialize_from_args(args: argparse.Namespace) -> bool:
