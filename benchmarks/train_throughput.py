@@ -1,18 +1,19 @@
 """Training throughput: the jit train step against the torch mirror's, and the grain input pipeline.
 
-    python benchmarks/train_throughput.py            # the full run (a few minutes on 2 cores)
+    python benchmarks/train_throughput.py            # the full run (about 20 minutes on 2 idle cores)
     python benchmarks/train_throughput.py --quick    # tiny sizes, 2 steps: a smoke run
 
 Measures images per second of
 
-- `jaxgrasp.training.step.make_train_step` (state from `training.state.create_state`, on the mesh of
-  `make_mesh`, as `training.loop.fit` builds them; Adam, `grasp_loss` = sum of four MSE terms, train mode)
-  against the torch mirror's step (same weights, train mode, Adam, the same four MSE terms) in NCHW and
-  channels_last, batch 8 and 32, at 300x300 and at the default working size (128), interleaved after
-  warm-up, plus the train step's compile time and each row's peak memory. Each (size, batch) row runs in
-  a child process of its own, its implementations alternating inside it. Like the training entry points,
-  the script starts XLA with one host device per core (`jaxgrasp.runtime.configure_cpu`): 'jax' splits the
-  batch over them (the data-parallel mesh of `fit`), 'jax-1-device' runs the same step on one of them;
+- the recipe's train step (`_train.py`: TrainConfig's network, class head, conv10 of 32, `grasp_loss` with
+  grasp_weight 40; Adam; state from `create_state` on the mesh of `make_mesh`, as `fit` builds them) against
+  the torch mirror's step (same weights, train mode, Adam, the same loss terms) in NCHW and channels_last, batch
+  8 and 32 at 128, 224 and 300 px, interleaved after warm-up, plus the compile time and each row's peak memory.
+  Each (size, batch) row runs in a child process of its own. Like the training entry points, the script starts
+  XLA with one host device per core (`jaxgrasp.runtime.configure_cpu`): 'jax' is the mesh `fit` chooses
+  (`mesh_devices_for`), 'jax-1-device' / 'jax-2-devices' the other layout. Then the same step in one process
+  per core (`train.launch`, each pinned to its core): 'jax-N-processes' (jax.distributed, gloo) and
+  'torch-ddp-N-processes' (DistributedDataParallel, gloo, channels_last);
 - the grain pipeline (`jaxgrasp.data.pipeline.make_loader` over the default synthetic data set, training
   augmentation, as `training.data.dataset_and_split` / `PipelineConfig.from_train` set it up) with 0, 1 and 2 worker
   processes, so that one sees whether data or compute bounds training.
