@@ -1,6 +1,6 @@
 """Training throughput: the jit train step against the torch mirror's, and the grain input pipeline.
 
-    python benchmarks/train_throughput.py            # the full run (about 20 minutes on 2 idle cores)
+    python benchmarks/train_throughput.py            # the full run (several rows of 6 implementations: tens of minutes)
     python benchmarks/train_throughput.py --quick    # tiny sizes, 2 steps: a smoke run
 
 Measures images per second of
