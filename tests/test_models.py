@@ -125,7 +125,8 @@ def test_head_features_widens_conv10_and_the_aspp_on_it():
     params = models.abstract_variables(model)["params"]
     assert params["conv10"]["kernel"].shape == (1, 1, 256, 32)
     assert params["angle_output"]["kernel"].shape == (1, 1, 32, NUM_ANGLE_CLASSES)
-    out = model.apply(models.random_variables(model, 0), jnp.zeros((2, 64, 64, 1)))
+    # The shapes alone are checked: traced, not run (running it op by op compiles every op)
+    out = jax.eval_shape(lambda v: model.apply(v, jnp.zeros((2, 64, 64, 1))), models.abstract_variables(model))
     assert out["angle_logits"].shape == (2, 64, 64, NUM_ANGLE_CLASSES) and out["quality"].shape == (2, 64, 64, 1)
     with pytest.raises(ValueError, match="head_features must be a positive integer"):
         models.build("squeezenet", head_features=0)
