@@ -219,11 +219,27 @@ def _quick(out: pathlib.Path, cache: pathlib.Path) -> subprocess.CompletedProces
     return proc
 
 
+# Trained for real by the quick run: every kind of cell (the recipe's head, the other head, transfer from its own
+# single-object checkpoint, from scratch), all on the one network that has them, so that their compiled programs
+# are shared. The other networks' cells get made-up results on disk (`_run`), which the run reuses as it would
+# an interrupted report's: their networks are still built, counted (Table 1) and timed (Table 2's speed) for
+# real, and tests/test_training.py trains squeezenet through the same `fit`. (All 8 cells for real cost about
+# twice the compiles.)
+REAL_CELLS = tuple(c for c in paper.CELLS if c.network == paper.ASPP)
+
+
 @pytest.mark.slow
 def test_quick_report_end_to_end(tmp_path):
     out, cache = tmp_path / "report", tmp_path / "cache"
+    assert {(c.data, c.head, c.init) for c in REAL_CELLS} == {(c.data, c.head, c.init) for c in paper.CELLS}
+    reused = [c for c in paper.CELLS if c not in REAL_CELLS]
+    for cell in reused:
+        run_dir = paper.Paths(out=out, work=out / "work", cache_dir=str(cache)).run_dir(cell.name, 0)
+        run_dir.mkdir(parents=True)
+        (run_dir / "result.json").write_text(json.dumps(_run(cell, 0, 0.5, [0.25, 0.5])))
     proc = _quick(out, cache)
-    assert proc.stdout.count("training ...") == len(paper.CELLS)
+    assert proc.stdout.count("training ...") == len(REAL_CELLS)
+    assert proc.stdout.count("done before, reusing") == len(reused)
     assert proc.stdout.count("rerun alone: python -m benchmarks.paper") == len(paper.CELLS)
     assert (cache / "synthetic-single-n12-s0" / "metadata.json").exists()  # data made under the test's cache
     assert (cache / "synthetic-multi-n8-s0" / "metadata.json").exists()
@@ -244,11 +260,12 @@ def test_quick_report_end_to_end(tmp_path):
     for split in splits.values():
         parts = [set(v) for v in split["splits"].values()]
         assert sum(map(len, parts)) == len(set().union(*parts))  # disjoint
-    for cell in paper.CELLS:
+    trained = {}
+    for cell in REAL_CELLS:
         cell_dir = out / "results" / "runs" / cell.name
         assert json.loads((cell_dir / "split.json").read_text()) == splits[cell.data]
         config = json.loads((cell_dir / "seed0" / "config.json").read_text())
-        result = json.loads((cell_dir / "seed0" / "result.json").read_text())
+        result = trained[cell.name] = json.loads((cell_dir / "seed0" / "result.json").read_text())
         assert pathlib.Path(config["config"]["split_file"]).resolve() == \
             (out / "results" / "splits" / f"{cell.data}.json").resolve()
         assert config["config"]["epochs"] == 2 and config["config"]["input_size"] == 64
@@ -263,3 +280,8 @@ def test_quick_report_end_to_end(tmp_path):
     assert len(summary["orderings"]) == 6 and all(c["held"] in ("held", "tie", "did not hold")
                                                    for c in summary["orderings"])
     assert all(r["images_per_s"] > 0 for r in summary["speed"])
+    # the trained cells' test scores are the report's numbers
+    ends = next(c for c in summary["orderings"] if c["claim"].startswith("Transfer ends higher"))
+    scores = [trained[f"multi-{paper.ASPP}{s}"]["test"]["val_object_accuracy"] for s in ("", "-scratch")]
+    assert [ends["a"], ends["b"]] == pytest.approx(scores)
+    assert sorted(r["cell"] for r in summary["speed"]) == sorted(c.name for c in paper.CELLS if c.data == "single")
