@@ -17,8 +17,13 @@ evaluation, export and detection all read a checkpoint through ``read_checkpoint
 
 Writes are atomic: orbax writes each step into a temporary directory and renames it when complete, so a run
 killed during a save leaves the previous step readable. Saves are asynchronous; ``close()`` (or the context
-manager) waits for them. Paths are made absolute here because orbax fails on relative ones only inside its
-background thread.
+manager) waits for them. Once orbax has finished a step, ``MANIFEST`` (size and sha256 of every file of the
+step) is written into it, last: a reader tells a damaged step (a file truncated, changed or gone) from a tree
+that does not fit, and ``read_checkpoint`` and resuming fall back to the newest readable step, naming the
+damaged one and why. A step without a manifest (older runs, imports killed before it) is read as it is and
+counts as damaged only when orbax cannot read it. A full disk is one ``CheckpointError`` naming the directory
+and the space needed, with orbax's temporary folder removed. Paths are made absolute here because orbax fails
+on relative ones only inside its background thread.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import shutil
 import time
 from typing import Any, Mapping
 
@@ -36,14 +42,20 @@ import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers as ocp_policies
 
 from jaxgrasp import models  # models never import checkpoint
+from jaxgrasp.checkpoint_files import (  # noqa: F401 - re-exported API
+    CheckpointError,
+    DamagedCheckpointError,
+    _damage_as_error,
+    _disk_full,
+    _warn,
+    set_aside,
+    step_damage,
+    write_manifest,
+)
 from jaxgrasp.paths import flatten
 
 ITEMS = ("variables", "train", "network", "config", "data", "input")
 _ARRAY_ITEMS = ("variables", "train")
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, unreadable, or does not fit the tree it is restored into."""
 
 
 def _leaf_shapes(tree: Any) -> dict[str, tuple]:
@@ -94,6 +106,9 @@ class CheckpointStore:
         handlers = {name: (ocp.StandardCheckpointHandler() if name in _ARRAY_ITEMS else ocp.JsonCheckpointHandler())
                     for name in ITEMS}
         self._manager = ocp.CheckpointManager(self.directory, options=options, item_handlers=handlers)
+        self._read_only = read_only
+        self._unrecorded: list[int] = []  # saved steps whose manifest is not written yet
+        self._pending_bytes = 0
 
     # -- writing -------------------------------------------------------------------------------------------
     def save(self, step: int, *, variables: Mapping[str, Any], network: Mapping[str, Any],
@@ -111,14 +126,54 @@ class CheckpointStore:
             if item is not None:
                 items[name] = ocp.args.JsonSave(_jsonable(item))
         metrics = None if metrics is None else {k: float(v) for k, v in metrics.items()}
-        self._manager.save(int(step), args=ocp.args.Composite(**items), metrics=metrics, force=True)
+        self.wait()  # orbax would wait too; here the previous step's manifest is written first
+        self._pending_bytes = sum(np.asarray(leaf).nbytes for tree in (variables, train or {})
+                                  for leaf in jax.tree_util.tree_leaves(tree))
+        with self._reporting_full_disk(step):
+            self._manager.save(int(step), args=ocp.args.Composite(**items), metrics=metrics, force=True)
+        self._unrecorded.append(int(step))
+
+    def delete(self, step: int) -> None:
+        self.wait()
+        self._manager.delete(int(step))
 
     def wait(self) -> None:
-        self._manager.wait_until_finished()
+        """Wait for the saves in flight, then write their manifests."""
+        with self._reporting_full_disk(self._unrecorded[-1] if self._unrecorded else None):
+            self._manager.wait_until_finished()
+            for step in self._unrecorded:
+                if (self.directory / str(step)).is_dir():
+                    write_manifest(self.directory / str(step))
+        self._unrecorded = []
 
     def close(self) -> None:
-        self._manager.wait_until_finished()
-        self._manager.close()
+        try:
+            self.wait()
+        finally:
+            self._manager.close()
+
+    class _FullDisk:
+        def __init__(self, store: "CheckpointStore", step):
+            self.store, self.step = store, step
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, kind, exc, tb):
+            if exc is None or not _disk_full(exc):
+                return False
+            store = self.store
+            for tmp in store.directory.glob("*.orbax-checkpoint-tmp*"):
+                shutil.rmtree(tmp, ignore_errors=True)
+            store._unrecorded = []
+            free = shutil.disk_usage(store.directory).free
+            raise CheckpointError(
+                f"{store.directory}: the disk is full: saving step {self.step} needs about "
+                f"{store._pending_bytes / 2**20:.1f} MiB, {free / 2**20:.1f} MiB are free; the unfinished step "
+                "was removed and the earlier steps are intact") from None
+
+    def _reporting_full_disk(self, step) -> "CheckpointStore._FullDisk":
+        return CheckpointStore._FullDisk(self, step)
 
     def __enter__(self) -> "CheckpointStore":
         return self
@@ -151,6 +206,30 @@ class CheckpointStore:
             raise CheckpointError(f"{self.directory}: holds no finished checkpoint")
         return resolved
 
+    def damage(self, step: int) -> str | None:
+        """Why `step` is damaged (per its manifest), None when it reads as intact."""
+        step_dir = self.directory / str(step)
+        if not step_dir.is_dir():
+            return "its folder is gone"
+        return step_damage(step_dir)
+
+    def newest_readable_step(self, *, say=_warn) -> int:
+        """The newest step that is not damaged; each damaged newer one is named with its reason, and moved
+        out of the way when the store is writable (a resumed run will save that step number again)."""
+        for step in sorted(self.steps(), reverse=True):
+            reason = self.damage(step)
+            if reason is None:
+                return step
+            note = ""
+            if not self._read_only:
+                aside = self.directory.with_name(f"{self.directory.name}.damaged-step-{step}-"
+                                                 f"{time.strftime('%Y%m%d-%H%M%S')}")
+                (self.directory / str(step)).rename(aside)
+                self._manager.reload()
+                note = f"; moved it to {aside}"
+            say(f"{self.directory}/{step} is damaged: {reason}; using an earlier step{note}")
+        raise DamagedCheckpointError(f"{self.directory}: holds no readable checkpoint")
+
     def _has_item(self, step: int, item: str) -> bool:
         return (self.directory / str(step) / item).exists()
 
@@ -169,8 +248,9 @@ class CheckpointStore:
         """
         resolved = self.resolve(step)
         self._check(resolved, "variables", target)
-        out = self._manager.restore(resolved, args=ocp.args.Composite(
-            variables=ocp.args.StandardRestore(_abstract(target))))
+        with _damage_as_error(self.directory, resolved, "variables"):
+            out = self._manager.restore(resolved, args=ocp.args.Composite(
+                variables=ocp.args.StandardRestore(_abstract(target))))
         return dict(out["variables"])
 
     def restore_train(self, target: Mapping[str, Any], step: int | str | None = None) -> dict:
@@ -179,15 +259,19 @@ class CheckpointStore:
         if not self._has_item(resolved, "train"):
             raise CheckpointError(f"{self.directory}/{resolved}: holds no training state (not resumable)")
         self._check(resolved, "train", target)
-        out = self._manager.restore(resolved, args=ocp.args.Composite(
-            train=ocp.args.StandardRestore(_abstract(target))))
+        with _damage_as_error(self.directory, resolved, "train"):
+            out = self._manager.restore(resolved, args=ocp.args.Composite(
+                train=ocp.args.StandardRestore(_abstract(target))))
         return dict(out["train"])
 
     def _check(self, step: int, item: str, target: Any) -> None:
-        try:
+        reason = self.damage(step)
+        if reason is not None:
+            raise DamagedCheckpointError(f"{self.directory}/{step} is damaged: {reason}")
+        with _damage_as_error(self.directory, step, item):
             stored = self._manager.item_metadata(step)[item]
-        except Exception as exc:  # orbax raises several types for unreadable metadata
-            raise CheckpointError(f"{self.directory}/{step}/{item}: unreadable ({exc})") from exc
+            if stored is None:
+                raise DamagedCheckpointError(f"{self.directory}/{step}/{item}: its metadata is gone")
         stored_tree = getattr(stored, "tree", stored)
         check_tree_matches(stored_tree, target, what=f"the checkpoint's {item}", where=f"{self.directory}/{step}")
 
@@ -232,28 +316,53 @@ class Checkpoint:
 
 
 def read_checkpoint(directory: str | os.PathLike, step: int | str | None = "best", *,
-                    variables: bool = True) -> Checkpoint:
+                    variables: bool = True, say=_warn) -> Checkpoint:
     """The one way to read a checkpoint: network, variables, config and input spec of one step, opened once.
 
     ``step``: "best" (also None; the best step by validation accuracy, else the latest: an import has one
     step and no metrics), "latest" or an int. The variables are restored into the abstract variables of
-    the checkpoint's own network; ``variables=False`` reads only the JSON items.
+    the checkpoint's own network; ``variables=False`` reads only the JSON items. When the step that "best" or
+    "latest" names is damaged, the newest readable step is read instead and `say` gets one line naming the
+    damaged step and why; a damaged step asked for by number is an error.
     """
+    if isinstance(step, str) and step not in ("best", "latest"):
+        try:
+            step = int(step)
+        except ValueError:
+            raise CheckpointError(f"--step must be best, latest or a step number, got {step!r}") from None
     store = CheckpointStore(directory, read_only=True)
     try:
         resolved = store.resolve("best" if step is None else step)
+        candidates = [resolved] if isinstance(step, int) else \
+            [resolved] + [s for s in sorted(store.steps(), reverse=True) if s != resolved]
+        for n, candidate in enumerate(candidates):
+            try:
+                return _read_step(store, candidate, variables)
+            except DamagedCheckpointError as exc:
+                if n + 1 == len(candidates):
+                    raise
+                say(f"{exc}; reading step {candidates[n + 1]} instead")
+    finally:
+        store.close()
+
+
+def _read_step(store: CheckpointStore, resolved: int, variables: bool) -> Checkpoint:
+    reason = store.damage(resolved)
+    if reason is not None:
+        raise DamagedCheckpointError(f"{store.directory}/{resolved} is damaged: {reason}")
+    with _damage_as_error(store.directory, resolved, "network"):
         network = store.read_json("network", resolved)
         if network is None:
             raise CheckpointError(f"{store.directory}/{resolved}: holds no 'network' item; cannot tell which net "
                                   "to build")
-        restored = None
-        if variables:
-            model = models.build(network["name"], **network.get("options", {}))
-            restored = store.restore_variables(models.abstract_variables(model), resolved)
-        return Checkpoint(directory=store.directory, step=int(resolved), network=network, variables=restored,
-                          config=store.read_json("config", resolved), input=store.read_json("input", resolved))
-    finally:
-        store.close()
+    restored = None
+    if variables:
+        model = models.build(network["name"], **network.get("options", {}))
+        restored = store.restore_variables(models.abstract_variables(model), resolved)
+    with _damage_as_error(store.directory, resolved, "config"):
+        config, spec = store.read_json("config", resolved), store.read_json("input", resolved)
+    return Checkpoint(directory=store.directory, step=int(resolved), network=network, variables=restored,
+                      config=config, input=spec)
 
 
 def latest_step(directory: str | os.PathLike) -> int | None:
@@ -262,19 +371,3 @@ def latest_step(directory: str | os.PathLike) -> int | None:
         return None
     with CheckpointStore(directory, read_only=True) as store:
         return store.latest_step()
-
-
-def set_aside(*directories: str | os.PathLike) -> list[tuple[pathlib.Path, pathlib.Path]]:
-    """Rename each non-empty directory to '<name>.old-<time>' (the (old, new) pairs): a fresh run into a
-    directory that holds an earlier one would mix the steps of two runs, which breaks the later saves (orbax
-    refuses a step that exists) and the best-step choice, and deleting finished work is not ours to do."""
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    moved = []
-    for path in map(pathlib.Path, directories):
-        if path.exists() and any(path.iterdir()):
-            aside, n = path.with_name(f"{path.name}.old-{stamp}"), 1
-            while aside.exists():  # two runs in one second
-                aside, n = path.with_name(f"{path.name}.old-{stamp}-{n}"), n + 1
-            path.rename(aside)
-            moved.append((path, aside))
-    return moved
