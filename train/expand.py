@@ -72,4 +72,6 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from jaxgrasp.errors import run_main  # user errors: one line, exit code 2 (--debug: traceback)
+
+    run_main(main)

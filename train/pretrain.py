@@ -28,7 +28,8 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    from jaxgrasp.errors import run_main  # user errors: one line, exit code 2 (--debug: traceback)
     from jaxgrasp.runtime import configure_cpu
 
     configure_cpu()  # before JAX starts: a host device per core, glibc malloc tuned (JAXGRASP_NO_TUNING=1: off)
-    main()
+    run_main(main)

@@ -204,4 +204,6 @@ def _png_writer(folder, T_base_camera):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from jaxgrasp.errors import run_main  # user errors: one line, exit code 2 (--debug: traceback)
+
+    run_main(main)

@@ -97,7 +97,9 @@ class TrainConfig:
     ckpt_name: str = _f("cornell.ckpt", "checkpoint directory name under --outdir")
     logdir: str | None = _f(None, "metrics, TensorBoard events and curves (default: <outdir>/<ckpt-name>.logs)")
     keep_best: int = _f(3, "checkpoints kept by validation accuracy (the latest is always kept)")
-    resume: bool = _f(False, "continue the run found in <outdir>/<ckpt-name>")
+    resume: bool = _f(False, "continue the run found in <outdir>/<ckpt-name> (an error when there is none)")
+    resume_or_start: bool = _f(False, "continue the run found in <outdir>/<ckpt-name>, or start one when there is "
+                                      "none (for a job that a scheduler restarts after preemption)")
     max_bad_fraction: float = _f(0.1, "stop when more than this fraction of samples fails to load")
     progress: bool = _f(True, "show a progress bar")
 
@@ -127,6 +129,20 @@ class TrainConfig:
         return functools.partial(grasp_loss, kind=self.loss, grasp_weight=self.grasp_weight)
 
     def validate(self) -> "TrainConfig":
+        for flag, value in (("--lr", self.lr), ("--epochs", self.epochs),
+                            ("--batches-per-epoch", self.batches_per_epoch), ("--batch-size", self.batch_size),
+                            ("--input-size", self.input_size), ("--crop-size", self.crop_size),
+                            ("--val-batches", self.val_batches), ("--top-k", self.top_k)):
+            if not value > 0:
+                raise ValueError(f"{flag} must be > 0, got {value}")
+        if self.input_size < 8:
+            raise ValueError(f"--input-size must be at least 8 (the networks pool three times by 2), got "
+                             f"{self.input_size}")
+        if self.warmup_steps < 0 or self.weight_decay < 0 or self.keep_best < 1:
+            raise ValueError("--warmup-steps and --weight-decay must be >= 0 and --keep-best >= 1, got "
+                             f"{self.warmup_steps}, {self.weight_decay} and {self.keep_best}")
+        if self.dataset == "cornell-crops" and self.use_depth:
+            raise ValueError("--dataset cornell-crops holds RGB images only (no depth): add --no-use-depth --use-rgb")
         try:
             PipelineConfig.from_train(self)  # the data options: channels, crop, rotation, jitter, zoom, seed
         except ValueError as exc:

@@ -23,6 +23,14 @@ class MetricsLog:
 
         self._tb = SummaryWriter(str(self.dir / "tensorboard"))
 
+    def keep_epochs(self, epochs: int) -> None:
+        """Drop the rows after epoch `epochs` (a resumed run's checkpoint epoch): a run killed after writing
+        an epoch's row but before its checkpoint was complete trains that epoch again, and writes it again."""
+        kept = [r for r in self.rows if int(r.get("epoch", 0)) <= epochs]
+        if len(kept) != len(self.rows):
+            self.rows = kept
+            self.jsonl.write_text("".join(json.dumps(r) + "\n" for r in kept))
+
     def write(self, row: dict) -> None:
         self.rows.append(row)
         with self.jsonl.open("a") as fh:
