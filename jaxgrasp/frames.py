@@ -114,6 +114,9 @@ def checkpoint_input_spec(recorded: Mapping[str, Any] | None, config: Mapping[st
 
 def check_depth(depth, depth_scale: float | None = None) -> np.ndarray:
     """(H, W) float32 depth in metres, holes (NaN, 0, negative) kept, or a FrameError saying what is wrong."""
+    if depth_scale is not None and not depth_scale > 0:
+        raise FrameError(f"depth_scale (--depth-scale) is metres per depth unit and must be > 0, got {depth_scale}"
+                         + (": the sign is wrong" if depth_scale < 0 else ""))
     d = np.asarray(depth)
     if d.ndim == 3 and d.shape[2] == 1:
         d = d[:, :, 0]
@@ -236,7 +239,7 @@ def read_depth_file(path) -> np.ndarray:
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: depth file does not exist")
     if suffix in (".tif", ".tiff"):
-        return read_depth(path)
+        return read_depth(path, integers=True)  # a 16-bit TIFF as raw units, like a 16-bit PNG
     if suffix in (".txt", ".pcd"):
         return read_pcd_depth(path)
     if suffix == ".npy":

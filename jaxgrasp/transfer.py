@@ -240,6 +240,7 @@ class Plan:
     report: LoadReport | None  # what was loaded, None without a pretrained tree
     thaw_epoch: int | None  # the epoch (0-based) from which the frozen part trains too; None: never
     thaw_step: int | None  # the optimiser step of that epoch's start (where the thawed schedule starts)
+    notes: tuple[str, ...] = ()  # decisions worth a log line (re-initialised leaves that train although frozen)
 
     def thawed(self, epoch: int) -> bool:
         """Whether epoch ``epoch`` (0-based) trains every parameter with every BatchNorm on batch statistics."""
@@ -257,7 +258,34 @@ class Plan:
             lines.append(f"frozen: {flags.count(False)} of {len(flags)} parameter leaves and the BatchNorms of "
                          f"{', '.join(self.frozen_bn) or 'none'}"
                          + (f" (until epoch {self.thaw_epoch})" if self.thaw_epoch is not None else ""))
-        return lines
+        return lines + list(self.notes)
+
+
+def check_patterns_match(variables: Mapping[str, Any], **flags: Iterable[str]) -> None:
+    """A TransferError naming the flag for each pattern (or preset) that selects no leaf of `variables`:
+    `--freeze nosuchlayer` would otherwise freeze nothing, silently."""
+    paths = list(flatten(variables))
+    for flag, patterns in flags.items():
+        for item in patterns or ():
+            expanded = expand_patterns([item])
+            if expanded and not any(matches(p, expanded) for p in paths):
+                modules = ", ".join(dict.fromkeys(p.split("/")[1] for p in paths))
+                raise TransferError(f"{flag} {item!r} matches none of the network's {len(paths)} leaves (its "
+                                    f"modules: {modules})")
+
+
+def _train_reinitialised(variables: Mapping[str, Any], freeze: tuple[str, ...], reinit) -> tuple[tuple, tuple]:
+    """`freeze` without the leaves `reinit` initialises afresh (as exact paths), and the note saying so: a
+    re-initialised leaf that stayed frozen would keep random values for the whole run."""
+    fresh = set(select(variables, reinit))
+    frozen = [p for p in flatten(variables) if matches(p, freeze)]
+    trained = [p for p in frozen if p in fresh]
+    if not trained:
+        return freeze, ()
+    modules = ", ".join(dict.fromkeys(p.split("/")[1] for p in trained))
+    note = (f"re-initialised and therefore trained although --freeze selects them: {len(trained)} leaves "
+            f"({modules})")
+    return tuple(re.escape(p) for p in frozen if p not in fresh), (note,)
 
 
 def plan(config: Any, variables: Mapping[str, Any], pretrained: Mapping[str, Any] | None = None, *,
@@ -265,20 +293,24 @@ def plan(config: Any, variables: Mapping[str, Any], pretrained: Mapping[str, Any
     """The transfer of a run (``config``: a TrainConfig's ``reinit``, ``freeze``, ``unfreeze_after`` and
     ``batches_per_epoch``) onto the fresh ``variables``: ``pretrained`` (a variables tree, named ``source``)
     loaded except ``reinit``, the labels and frozen BatchNorms of ``freeze``, and the thaw."""
-    report = None
+    report, notes = None, ()
+    check_patterns_match(variables, **{"--freeze": config.freeze, "--reinit": config.reinit})
     if pretrained is not None:
         variables, report = load_pretrained(pretrained, variables, dont_load=config.reinit, source=source)
     freeze = expand_patterns(config.freeze)
+    if pretrained is not None and freeze and config.reinit:
+        freeze, notes = _train_reinitialised(variables, freeze, config.reinit)
     thaw = config.unfreeze_after is not None and bool(freeze)
     return Plan(variables=dict(variables),
                 labels=param_labels(variables["params"], freeze, thaw=thaw) if freeze else None,
                 frozen_bn=frozen_batchnorm(variables, freeze) if freeze else (),
                 report=report,
                 thaw_epoch=config.unfreeze_after if thaw else None,
-                thaw_step=config.unfreeze_after * config.batches_per_epoch if thaw else None)
+                thaw_step=config.unfreeze_after * config.batches_per_epoch if thaw else None, notes=notes)
 
 
 __all__ = [
-    "FROZEN", "LoadReport", "PRESETS", "Plan", "THAWING", "TRAINABLE", "TransferError", "expand_patterns",
+    "FROZEN", "LoadReport", "PRESETS", "Plan", "THAWING", "TRAINABLE", "TransferError", "check_patterns_match",
+    "expand_patterns",
     "frozen_batchnorm", "load_pretrained", "masked_optimizer", "param_labels", "plan", "select", "trainable_mask",
 ]

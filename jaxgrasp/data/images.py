@@ -46,8 +46,9 @@ def _read_tiff_fallback(path: str) -> np.ndarray | None:
     return image if image.ndim >= 2 and image.size else None  # a truncated file can give an empty array
 
 
-def read_depth(path: str | os.PathLike) -> np.ndarray:
-    """(H, W) float32 depth from a float TIFF, as stored (no in-painting here)."""
+def read_depth(path: str | os.PathLike, *, integers: bool = False) -> np.ndarray:
+    """(H, W) float32 depth from a float TIFF, as stored (no in-painting here); `integers`: a 16-bit (or
+    other integer) TIFF is returned as its raw units too, for a caller that scales them (--depth-scale)."""
     path = os.fspath(path)
     _require_file(path, "depth image")
     depth = cv2.imread(path, cv2.IMREAD_UNCHANGED)
@@ -59,6 +60,8 @@ def read_depth(path: str | os.PathLike) -> np.ndarray:
         depth = depth[:, :, 0]
     if depth.ndim != 2:
         raise DataError(f"{path}: expected a single-channel depth image, got shape {depth.shape}")
+    if integers and np.issubdtype(depth.dtype, np.integer):
+        return depth
     if not np.issubdtype(depth.dtype, np.floating):
         raise DataError(f"{path}: expected float depth in metres, got dtype {depth.dtype}")
     return depth.astype(np.float32, copy=False)

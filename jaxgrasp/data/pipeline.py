@@ -13,14 +13,15 @@ sequence is the same whatever `num_workers` is (0, 1, 2, ...) and depends only o
 Resuming from `GraspBatchIterator.get_state()` continues with exactly the batches the uninterrupted run would
 have produced (with the same `num_workers`; grain's worker state is per worker).
 
-Bad samples. A sample whose loading or transform raises is replaced, inside the worker, by the next
-position of the split (position + 1, + 2, ... modulo its length) and its index and error message travel with
-the record as fixed-size arrays. The main-process iterator removes those arrays from the batch, logs one
-WARNING per bad sample (naming its path and the error) and keeps the set of bad samples; when more than
-`max_bad_fraction` of the split has failed it raises `TooManyBadSamplesError` naming them. Replacement keeps
-batches full and shapes fixed without a 'valid' mask that every consumer would have to honour, and the count
-works the same with and without worker processes because it happens where the batches arrive.
-`MAX_ATTEMPTS` consecutive failures inside one record also raise (from the worker) naming them all.
+Bad samples. In evaluation (train=False) a sample whose loading or transform raises becomes a row with `valid`
+False, which no metric counts, so that every sample is scored at most once. In training it is replaced, inside
+the worker, by the next position of the split (position + 1, + 2, ... modulo its length) and its index and
+error message travel with the record as fixed-size arrays. The main-process iterator removes those arrays from
+the batch, logs one WARNING per bad sample (naming its path and the error) and keeps the set of bad samples;
+when more than `max_bad_fraction` of the split has failed it raises `TooManyBadSamplesError` naming them.
+Replacement keeps batches full and shapes fixed without a 'valid' mask that every consumer would have to
+honour, and the count works the same with and without worker processes because it happens where the batches
+arrive. `MAX_ATTEMPTS` consecutive failures inside one record also raise (from the worker) naming them all.
 """
 
 from __future__ import annotations
@@ -33,16 +34,19 @@ import grain
 import numpy as np
 
 from jaxgrasp.data.config import PipelineConfig
+from jaxgrasp.data.sample import DataError
 from jaxgrasp.data.transforms import empty_record, transform_sample
+from jaxgrasp.errors import UserError
 
 logger = logging.getLogger(__name__)
 
 MAX_ATTEMPTS = 8  # consecutive positions tried for one record before giving up
+LISTED = 20  # bad samples named in the too-many error; the rest are counted
 MESSAGE_BYTES = 512  # room for one failure's message (UTF-8, truncated) in a record
 _BOOKKEEPING = ("failed_index", "failed_message")
 
 
-class TooManyBadSamplesError(RuntimeError):
+class TooManyBadSamplesError(UserError, RuntimeError):
     """More samples failed to load than the configuration tolerates; the message lists them."""
 
 
@@ -81,29 +85,30 @@ def _decode(row: np.ndarray) -> str:
 class LoadRecord(grain.transforms.RandomMap):
     """Position in the split -> one batch row (loads, transforms, replaces a bad sample by the next)."""
 
-    def __init__(self, reader, indices: np.ndarray, config: PipelineConfig, augment: bool):
+    def __init__(self, reader, indices: np.ndarray, config: PipelineConfig, augment: bool, replace: bool = True):
         self.reader = reader
         self.indices = np.asarray(indices, dtype=np.int64)
         self.config = config
         self.augment = augment
+        self.replace = replace  # False (evaluation): a bad sample becomes a row with valid False
 
     def random_map(self, position, rng: np.random.Generator) -> dict[str, np.ndarray]:
         position = int(position)
         failed_index = np.full(MAX_ATTEMPTS, -1, np.int32)
         failed_message = np.zeros((MAX_ATTEMPTS, MESSAGE_BYTES), np.uint8)
         if position < 0:  # padding row of a final partial batch
-            record = empty_record(self.config)
-            record.update(index=np.int32(-1), valid=np.bool_(False), failed_index=failed_index,
-                          failed_message=failed_message)
-            return record
+            return self._invalid(failed_index, failed_message)
         # One seed per record, then one generator per attempt: a replacement sample gets fresh, fixed draws.
         record_seed = int(rng.integers(2**63))
         messages = []
-        for attempt in range(MAX_ATTEMPTS):
+        for attempt in range(MAX_ATTEMPTS if self.replace else 1):
             index = int(self.indices[(position + attempt) % len(self.indices)])
             sample = None
             try:
                 sample = self.reader[index]
+                if not len(sample.rectangles):
+                    raise DataError("no finite grasp rectangle (the label file is empty or all NaN): a sample "
+                                    "without grasps")
                 record = transform_sample(sample, self.config, np.random.default_rng([record_seed, attempt]),
                                           augment=self.augment)
             except Exception as e:  # any failure of one sample is that sample's, reported by the parent
@@ -115,8 +120,17 @@ class LoadRecord(grain.transforms.RandomMap):
             record.update(index=np.int32(index), valid=np.bool_(True), failed_index=failed_index,
                           failed_message=failed_message)
             return record
+        if not self.replace:  # evaluation scores each sample once: skipped, counted, never replaced
+            return self._invalid(failed_index, failed_message)
         raise TooManyBadSamplesError(f"{MAX_ATTEMPTS} consecutive samples of the split failed to load:\n"
                                      + "\n".join(messages))
+
+
+    def _invalid(self, failed_index: np.ndarray, failed_message: np.ndarray) -> dict[str, np.ndarray]:
+        record = empty_record(self.config)
+        record.update(index=np.int32(-1), valid=np.bool_(False), failed_index=failed_index,
+                      failed_message=failed_message)
+        return record
 
 
 # ------------------------------------------------------------------------------------- iteration
@@ -156,7 +170,10 @@ class GraspBatchIterator(Iterator[dict]):
         logger.warning("skipped sample %d (replaced by the next sample of the split): %s", index, message)
         limit = self._config.max_bad_fraction * self._split_size
         if len(self.failed) > limit:
-            listing = "\n".join(f"  sample {i}: {m}" for i, m in sorted(self.failed.items()))
+            bad = sorted(self.failed.items())
+            listing = "\n".join(f"  sample {i}: {m}" for i, m in bad[:LISTED])
+            if len(bad) > LISTED:
+                listing += f"\n  ... and {len(bad) - LISTED} more"
             self.close()
             raise TooManyBadSamplesError(
                 f"{len(self.failed)} of {self._split_size} samples failed to load, more than "
@@ -249,7 +266,7 @@ def make_loader(reader, indices: Sequence[int] | None, config: PipelineConfig, *
         if padding:
             ds = grain.MapDataset.concatenate([ds, grain.MapDataset.source([-1] * padding)])
             num_records += padding
-    ds = ds.random_map(LoadRecord(reader, indices, config, augment=train), seed=map_seed)
+    ds = ds.random_map(LoadRecord(reader, indices, config, augment=train, replace=train), seed=map_seed)
     ds = ds.batch(config.batch_size, drop_remainder=config.drop_remainder)
     num_batches = None
     if num_records is not None:

@@ -143,25 +143,35 @@ def evaluate(eval_step: Callable, variables: dict, batches: Iterable[dict], put:
     images/s over `batches` (at most `max_batches`).
 
     The records of about the first `keep_images` images also carry what `figures.prediction_figure` draws.
+    Rows with `valid` False (the padding of a last partial batch, samples that failed to load) count in
+    neither the losses nor the accuracies; `val_bad_samples` is how many samples failed.
     """
-    losses: dict[str, list[float]] = {}
+    sums: dict[str, float] = {}
     records: list[dict] = []
-    images, seconds = 0, 0.0
-    for b, batch in enumerate(batches):
-        if max_batches is not None and b >= max_batches:
-            break
-        start = time.perf_counter()
-        maps, batch_losses = eval_step(variables, put(batch))
-        maps = jax.device_get(maps)
-        seconds += time.perf_counter() - start
-        images += maps["quality"].shape[0]
-        for k, v in jax.device_get(batch_losses).items():
-            losses.setdefault(k, []).append(float(v))
-        records.extend(score_batch(maps, batch, top_k=top_k, min_distance=min_distance,
-                                   keep_images=len(records) < keep_images, iou_threshold=iou_threshold))
+    images, scored_rows, seconds = 0, 0, 0.0
+    iterator = iter(batches)
+    try:
+        for b, batch in enumerate(iterator):
+            if max_batches is not None and b >= max_batches:
+                break
+            start = time.perf_counter()
+            maps, batch_losses = eval_step(variables, put(batch))
+            maps = jax.device_get(maps)
+            seconds += time.perf_counter() - start
+            images += maps["quality"].shape[0]
+            valid = np.asarray(batch.get("valid", np.ones(maps["quality"].shape[0], bool)), bool)
+            scored_rows += int(valid.sum())
+            for k, v in jax.device_get(batch_losses).items():  # per image: the valid rows only
+                sums[k] = sums.get(k, 0.0) + float(np.sum(np.asarray(v, np.float64)[valid]))
+            records.extend(score_batch(maps, batch, top_k=top_k, min_distance=min_distance,
+                                       keep_images=len(records) < keep_images, iou_threshold=iou_threshold))
+    finally:
+        failed = dict(getattr(iterator, "failed", {}))
+        getattr(iterator, "close", lambda: None)()
     if not records:
         raise ValueError("evaluation scored no image: the validation split is empty or has no ground truth")
-    metrics = {f"val_{k}": float(np.mean(v)) for k, v in losses.items()}
+    metrics = {f"val_{k}": v / max(scored_rows, 1) for k, v in sums.items()}
+    metrics["val_bad_samples"] = len(failed)  # skipped (valid False), not replaced: each image counts once
     metrics["val_accuracy"] = float(np.mean([r["top1"] for r in records]))
     metrics[f"val_top{top_k}_accuracy"] = float(np.mean([r["topk"] for r in records]))
     for key in ("top1_angle_ok", "top1_place_ok"):

@@ -68,16 +68,21 @@ def make_train_step(model: nn.Module, tx: optax.GradientTransformation, mesh: Me
 
 def make_eval_step(model: nn.Module, mesh: Mesh, *, loss: Callable = grasp_loss
                    ) -> Callable[[dict, dict], tuple[dict, dict]]:
-    """`eval_step(variables, batch) -> (maps, losses)`: the inference forward plus the same loss terms."""
+    """`eval_step(variables, batch) -> (maps, losses)`: the inference forward plus the same loss terms, per
+    image ((B,) arrays), so that the caller averages them over the valid rows only (`evaluate`: the padding
+    rows of a last partial batch and the rows of bad samples carry `valid` False and must not count)."""
+
+    def one_image(outputs: dict, targets: dict):
+        total, terms = loss(*(jax.tree_util.tree_map(lambda x: x[None], t) for t in (outputs, targets)))
+        return {"loss": total, **{f"loss_{k}": v for k, v in terms.items()}}
 
     def eval_step(variables: dict, batch: dict):
         outputs = model.apply(variables, batch["image"], train=False)
-        total, terms = loss(outputs, _targets(batch))
         maps = {k: plane(v, batch["image"].ndim - 1) for k, v in outputs.items()}
-        return maps, {"loss": total, **{f"loss_{k}": v for k, v in terms.items()}}
+        return maps, jax.vmap(one_image)(outputs, _targets(batch))
 
-    rep, data = replicated(mesh), batch_sharded(mesh)
-    return jax.jit(eval_step, in_shardings=(rep, data), out_shardings=(data, rep))
+    data = batch_sharded(mesh)
+    return jax.jit(eval_step, in_shardings=(replicated(mesh), data), out_shardings=(data, data))
 
 
 def put_batch(batch: dict, mesh: Mesh, keys=STEP_KEYS) -> dict:
