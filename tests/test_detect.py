@@ -1,5 +1,8 @@
 """jaxgrasp.detect / jaxgrasp.frames and train.predict: one camera frame in, full-frame grasps out, the same
-through JAX and through a torch export (which runs without JAX), with clear errors for frames it cannot take."""
+through JAX and through a torch export (which runs without JAX), with clear errors for frames it cannot take.
+
+Only the tests of a torch export need torch (the `tiny` fixture skips them without it); the rest needs numpy
+and JAX."""
 
 import json
 import math
@@ -11,17 +14,13 @@ import cv2
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+from jaxgrasp.checkpoint import save_variables
+from jaxgrasp.data.images import write_depth
+from jaxgrasp.data.synthetic import generate_sample
+from jaxgrasp.decode import decode_distance
+from jaxgrasp.detect import GraspDetector, grasps_to_json
+from jaxgrasp.frames import FrameError, InputSpec, read_depth_file
 
-from jaxgrasp import export  # noqa: E402
-from jaxgrasp.checkpoint import save_variables  # noqa: E402
-from jaxgrasp.data.images import write_depth  # noqa: E402
-from jaxgrasp.data.synthetic import generate_sample  # noqa: E402
-from jaxgrasp.decode import decode_distance  # noqa: E402
-from jaxgrasp.detect import GraspDetector, grasps_to_json  # noqa: E402
-from jaxgrasp.frames import FrameError, InputSpec, read_depth_file  # noqa: E402
-
-torch.set_num_threads(2)
 REPO = pathlib.Path(__file__).resolve().parents[1]
 from tiny_nets import NETWORK, tiny_variables  # noqa: E402
 
@@ -33,16 +32,25 @@ ALL_PEAKS = dict(threshold=-math.inf)  # a random net's quality sits near 0: dec
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """(checkpoint dir, its torch export result)."""
+def tiny_ckpt(tmp_path_factory):
     directory = tmp_path_factory.mktemp("detect") / "tiny.ckpt"
     save_variables(directory, tiny_variables(), NETWORK, config=CONFIG)
-    return directory, export.export_checkpoint(directory, "torch")
+    return directory
 
 
 @pytest.fixture(scope="module")
-def jax_detector(tiny):
-    return GraspDetector.from_checkpoint(tiny[0], **ALL_PEAKS)
+def tiny(tiny_ckpt):
+    """(checkpoint dir, its torch export result); skips without torch."""
+    torch = pytest.importorskip("torch")
+    torch.set_num_threads(2)
+    from jaxgrasp import export
+
+    return tiny_ckpt, export.export_checkpoint(tiny_ckpt, "torch")
+
+
+@pytest.fixture(scope="module")
+def jax_detector(tiny_ckpt):
+    return GraspDetector.from_checkpoint(tiny_ckpt, **ALL_PEAKS)
 
 
 @pytest.fixture(scope="module")
@@ -227,23 +235,30 @@ def test_predict_on_a_real_cornell_sample(tiny, real_data, tmp_path, capsys):
     assert record["inputs"]["depth"].endswith("pcd0100d.tiff") and "(torch)" in record["source"]
     assert cv2.imread(str(tmp_path / "pcd0100d.grasps.png")).shape == (480, 640, 3)
     assert f"wrote {tmp_path / 'pcd0100d.grasps.json'}" in out
-    assert len(record["grasps"]) <= 3 and all(0 <= g["x"] < 640 and 0 <= g["y"] < 480 for g in record["grasps"])
+    assert all(0 <= g["x"] < 640 and 0 <= g["y"] < 480 for g in record["grasps"])
+    # the grasps of the frame, not merely at most 3: the same as the checkpoint gives through JAX, and some
+    from jaxgrasp.frames import read_depth_file as read
+
+    by_jax = GraspDetector.from_checkpoint(ckpt).detect(depth=read(sample / "pcd0100d.tiff"), max_grasps=3)
+    assert 1 <= len(record["grasps"]) == len(by_jax) <= 3
+    for got, want in zip(record["grasps"], grasps_to_json(by_jax)):
+        assert abs(got["x"] - want["x"]) <= 1.0 and abs(got["y"] - want["y"]) <= 1.0
 
 
-def test_predict_without_arguments_runs_the_default_checkpoint_on_a_synthetic_scene(tiny, tmp_path, monkeypatch,
-                                                                                  capsys):
+def test_predict_without_arguments_runs_the_default_checkpoint_on_a_synthetic_scene(tiny_ckpt, tmp_path,
+                                                                                  monkeypatch, capsys):
     from train.predict import main
 
     monkeypatch.chdir(tmp_path)
     assert main([]) == 2  # no checkpoints/cornell.ckpt here yet
     assert "python -m train.pretrain" in capsys.readouterr().err
     (tmp_path / "checkpoints").mkdir()
-    (tmp_path / "checkpoints" / "cornell.ckpt").symlink_to(tiny[0], target_is_directory=True)
+    (tmp_path / "checkpoints" / "cornell.ckpt").symlink_to(tiny_ckpt, target_is_directory=True)
     assert main([]) == 0
     out = capsys.readouterr().out
     assert "no --depth/--rgb: generated synthetic scene 0" in out and "(JAX)" in out
     record = json.loads((tmp_path / "checkpoints" / "cornell.predict" / "synthetic-0.grasps.json").read_text())
     assert "synthetic" in record["inputs"]
     assert (tmp_path / "checkpoints" / "cornell.predict" / "synthetic-0.grasps.png").is_file()
-    assert record["grasps"] == grasps_to_json(GraspDetector.from_checkpoint(tiny[0]).detect(
+    assert record["grasps"] == grasps_to_json(GraspDetector.from_checkpoint(tiny_ckpt).detect(
         depth=generate_sample(0, 0).depth, max_grasps=5))

@@ -96,8 +96,7 @@ def test_a_misshaped_leaf_fails_with_its_path_unless_it_is_reinitialised():
 
 
 def test_load_pretrained_reads_an_import_torch_checkpoint(tmp_path):
-    import torch
-
+    torch = pytest.importorskip("torch")
     from jaxgrasp.torch.convert import jax_to_torch
     from jaxgrasp.torch.importer import import_state_dict
 
