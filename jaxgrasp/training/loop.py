@@ -271,6 +271,8 @@ def _train_epoch(train_step, state: TrainState, train_iter, mesh, config: TrainC
     batch = next(train_iter) if done < config.batches_per_epoch else None
     for i in range(done, config.batches_per_epoch):
         state, metrics = train_step(state, put_batch(batch, mesh))
+        if i == done:  # while the first step runs: the last checkpoint's save is finished, and on disk
+            store.wait()
         preemption.fault_point("step")
         # The step runs asynchronously: load the next batch meanwhile, but never past the epoch's end or a
         # signal, so the iterator state saved with the checkpoint is that of the batches consumed.
