@@ -130,4 +130,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from jaxgrasp.errors import run_main  # user errors: one line, exit code 2 (--debug: traceback)
+
+    run_main(main)
