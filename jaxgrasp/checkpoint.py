@@ -48,33 +48,14 @@ from jaxgrasp.checkpoint_files import (  # noqa: F401 - re-exported API
     _damage_as_error,
     _disk_full,
     _warn,
+    check_tree_matches,
     set_aside,
     step_damage,
     write_manifest,
 )
-from jaxgrasp.paths import flatten
 
 ITEMS = ("variables", "train", "network", "config", "data", "input")
 _ARRAY_ITEMS = ("variables", "train")
-
-
-def _leaf_shapes(tree: Any) -> dict[str, tuple]:
-    return {path: tuple(getattr(leaf, "shape", np.shape(leaf))) for path, leaf in flatten(tree).items()}
-
-
-def check_tree_matches(stored: Any, target: Any, *, what: str, where: str) -> None:
-    """Raise CheckpointError naming the first path where two trees differ in structure or shape."""
-    stored_shapes, target_shapes = _leaf_shapes(stored), _leaf_shapes(target)
-    for path in sorted(set(stored_shapes) | set(target_shapes)):
-        if path not in stored_shapes:
-            raise CheckpointError(f"{where}: {what} has no parameter {path!r} that the target network expects")
-        if path not in target_shapes:
-            raise CheckpointError(f"{where}: {what} has parameter {path!r} that the target network lacks")
-        if stored_shapes[path] != target_shapes[path]:
-            raise CheckpointError(
-                f"{where}: {what} parameter {path!r} has shape {stored_shapes[path]}, "
-                f"the target network expects {target_shapes[path]}"
-            )
 
 
 class CheckpointStore:

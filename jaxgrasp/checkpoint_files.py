@@ -11,6 +11,11 @@ import os
 import pathlib
 import sys
 import time
+from typing import Any
+
+import numpy as np
+
+from jaxgrasp.paths import flatten
 
 MANIFEST = "jaxgrasp_manifest.json"
 
@@ -105,3 +110,22 @@ def set_aside(*directories: str | os.PathLike) -> list[tuple[pathlib.Path, pathl
             path.rename(aside)
             moved.append((path, aside))
     return moved
+
+
+def _leaf_shapes(tree: Any) -> dict[str, tuple]:
+    return {path: tuple(getattr(leaf, "shape", np.shape(leaf))) for path, leaf in flatten(tree).items()}
+
+
+def check_tree_matches(stored: Any, target: Any, *, what: str, where: str) -> None:
+    """Raise CheckpointError naming the first path where two trees differ in structure or shape."""
+    stored_shapes, target_shapes = _leaf_shapes(stored), _leaf_shapes(target)
+    for path in sorted(set(stored_shapes) | set(target_shapes)):
+        if path not in stored_shapes:
+            raise CheckpointError(f"{where}: {what} has no parameter {path!r} that the target network expects")
+        if path not in target_shapes:
+            raise CheckpointError(f"{where}: {what} has parameter {path!r} that the target network lacks")
+        if stored_shapes[path] != target_shapes[path]:
+            raise CheckpointError(
+                f"{where}: {what} parameter {path!r} has shape {stored_shapes[path]}, "
+                f"the target network expects {target_shapes[path]}"
+            )
