@@ -361,6 +361,12 @@ def cells(inputs: Inputs) -> list[str]:
             *_table(["cell", "data", "network", "head", "init", "runs", "rerun (retrains all seeds)"], body)]
 
 
+def real_crops(out: pathlib.Path) -> list[str]:
+    """The real-photograph Table 2 (benchmarks.paper_real) beside the synthetic one, when it has been made."""
+    path = pathlib.Path(out) / "results" / "real" / "section.md"
+    return path.read_text().rstrip("\n").split("\n") if path.exists() else []
+
+
 def markdown(inputs: Inputs, s: dict) -> str:
     when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     parts = [[("# Results: CBAM-ASPP-SqueezeNet grasp detection (Zhao et al. 2023, Sensors 23(13):5826) "
@@ -370,9 +376,9 @@ def markdown(inputs: Inputs, s: dict) -> str:
              protocol(inputs, s), orderings(s["orderings"]), table1(s["table1"]),
              table2(s["table2"], inputs.budget["input_size"],
                     [r for r in s["speed"] if r["head"] == inputs.recipe["head"]]),
-             table3(s["table3"], s["scratch"]),
+             real_crops(inputs.out), table3(s["table3"], s["scratch"]),
              figure12(s["table3"][-1], s["scratch"]), heads(s["head"], s["other_comparisons"]), cells(inputs)]
-    return "\n\n".join("\n".join(p) for p in parts) + "\n"
+    return "\n\n".join("\n".join(p) for p in parts if p) + "\n"
 
 
 def write(inputs: Inputs) -> list[pathlib.Path]:

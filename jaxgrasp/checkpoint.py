@@ -311,11 +311,10 @@ def pretrained_checkpoint(name: str) -> pathlib.Path:
 
 def resolve(directory: str | os.PathLike) -> pathlib.Path:
     """A checkpoint directory, or 'pretrained:NAME' (a model shipped with the package) -> its directory."""
-    from jaxgrasp.pretrained import PREFIX
+    from jaxgrasp.pretrained import name_of
 
-    if isinstance(directory, str) and directory.startswith(PREFIX):
-        return pretrained_checkpoint(directory[len(PREFIX):])
-    return pathlib.Path(directory)
+    name = name_of(directory)
+    return pathlib.Path(directory) if name is None else pretrained_checkpoint(name)
 
 
 @dataclasses.dataclass(frozen=True)

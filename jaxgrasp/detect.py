@@ -74,7 +74,9 @@ class GraspDetector:
     @classmethod
     def pretrained(cls, name: str, **settings) -> "GraspDetector":
         """A model shipped with the package (`jaxgrasp.pretrained.names()`), offline, sha256 checked."""
-        return cls.from_checkpoint("pretrained:" + name.removeprefix("pretrained:"), **settings)
+        from jaxgrasp.pretrained import reference
+
+        return cls.from_checkpoint(reference(name), **settings)
 
     @classmethod
     def from_export(cls, path: str | os.PathLike, **settings) -> "GraspDetector":

@@ -133,7 +133,9 @@ def sample_input(spec: InputSpec, seed: int = 0) -> np.ndarray:
 def default_out(ckpt: str | os.PathLike, fmt: str) -> pathlib.Path:
     """Next to the checkpoint: checkpoints/cornell.ckpt -> checkpoints/cornell.safetensors (torch),
     cornell.torchscript.pt, cornell.onnx; pretrained:NAME -> NAME.safetensors in the working directory."""
-    ckpt = pathlib.Path(os.fspath(ckpt).removeprefix("pretrained:")).absolute()
+    from jaxgrasp.pretrained import output_stem
+
+    ckpt = output_stem(ckpt)
     stem = ckpt.name[: -len(".ckpt")] if ckpt.name.endswith(".ckpt") else ckpt.name
     return ckpt.parent / (stem + SUFFIXES[fmt])
 

@@ -52,6 +52,19 @@ def test_unknown_and_damaged_models_are_refused(tmp_path, monkeypatch, cache):
     assert not cache.exists() or not any(cache.rglob("*.ckpt"))  # nothing half-written into the cache
 
 
+def test_a_shipped_model_is_told_from_a_directory_in_one_place(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "run.ckpt").mkdir()
+    ref = pretrained.reference("cbam-aspp-squeezenet-cornell-rgb")
+    assert ref == pretrained.reference(ref) == "pretrained:cbam-aspp-squeezenet-cornell-rgb"
+    assert pretrained.name_of(ref) == "cbam-aspp-squeezenet-cornell-rgb" and pretrained.name_of("run.ckpt") is None
+    assert pretrained.findable(ref) and pretrained.findable("run.ckpt") and not pretrained.findable("nope.ckpt")
+    # outputs named after a shipped model go to the working directory, never into the package
+    assert pretrained.output_stem(ref) == tmp_path / "cbam-aspp-squeezenet-cornell-rgb"
+    assert pretrained.output_stem("run.ckpt") == tmp_path / "run.ckpt"
+    assert resolve("run.ckpt") == pathlib.Path("run.ckpt")
+
+
 def test_the_cache_checkpoint_is_written_once_and_restores_the_shipped_variables(cache):
     name = "squeezenet-cornell-depth"
     path = resolve(pretrained.PREFIX + name)

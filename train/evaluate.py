@@ -86,13 +86,11 @@ def main(argv=None):
 
         jax.config.update("jax_platforms", "cpu")
     from jaxgrasp.checkpoint import resolve
-    from jaxgrasp.pretrained import PREFIX
+    from jaxgrasp.pretrained import output_stem
     from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint, summary_line
 
     ckpt = resolve(args.ckpt)
-    # Outputs go next to the checkpoint, or into the working directory for a shipped model.
-    stem = (pathlib.Path(args.ckpt[len(PREFIX):]).absolute() if args.ckpt.startswith(PREFIX)
-            else ckpt.absolute())
+    stem = output_stem(args.ckpt)
     figure = args.figure or stem.with_suffix(".eval.png")
     fraction = args.split if isinstance(args.split, float) else None
     jacquard = args.jacquard_output

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import pathlib
 import sys
 
 
@@ -46,7 +45,9 @@ def parse_args(argv=None) -> ExportConfig:
 
 def main(argv=None) -> int:
     cfg = parse_args(argv)
-    if not cfg.ckpt.startswith("pretrained:") and not pathlib.Path(cfg.ckpt).is_dir():
+    from jaxgrasp.pretrained import findable
+
+    if not findable(cfg.ckpt):
         print(f"export: error: {cfg.ckpt}: no such checkpoint directory. Train one with `python -m train.pretrain` "
               f"(writes checkpoints/cornell.ckpt), or import the authors' weights with `python -m "
               f"train.import_torch`, then pass --ckpt DIR", file=sys.stderr)

@@ -33,9 +33,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import pathlib
 from typing import TYPE_CHECKING
 
+from jaxgrasp.pretrained import findable
 from jaxgrasp.training import distributed
 from jaxgrasp.training.config import TrainConfig, add_flags, from_args
 
@@ -62,7 +62,7 @@ def parse(argv=None) -> tuple[TrainConfig, Checkpoint | None]:
     distributed.add_flags(parser)
     args = parser.parse_args(argv)
     distributed.initialize_from_args(args)  # several processes: jax.distributed, before any JAX computation
-    if args.init is not None and not args.init.startswith("pretrained:") and not pathlib.Path(args.init).is_dir():
+    if args.init is not None and not findable(args.init):
         parser.error(f"--init {args.init}: no such checkpoint directory (write one with python -m train.pretrain "
                      "or python -m train.import_torch, or pass --init none to train from scratch)")
     init = None

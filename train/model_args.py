@@ -15,7 +15,7 @@ import argparse
 import dataclasses
 import pathlib
 
-from jaxgrasp.pretrained import names
+from jaxgrasp.pretrained import findable, names, reference
 
 DEFAULT_CKPT = "checkpoints/cornell.ckpt"
 SOURCES = {
@@ -72,15 +72,15 @@ def build_detector(choice: ModelChoice, **settings):
 
     kind, value = choice.source
     settings = dict(settings, threshold=choice.threshold)
-    if kind == "pretrained" or (kind == "ckpt" and value.startswith("pretrained:")):
-        kind, value = "ckpt", "pretrained:" + value.removeprefix("pretrained:")
+    if kind == "pretrained":
+        kind, value = "ckpt", reference(value)
     if kind == "export":
         if not pathlib.Path(value).is_file():
             raise ModelError(f"{value}: no such export file; write one with python -m train.export --ckpt DIR "
                              f"--format onnx (or torch / torchscript)")
         return GraspDetector.from_export(value, **settings)
     if kind == "ckpt":
-        if not value.startswith("pretrained:") and not pathlib.Path(value).is_dir():
+        if not findable(value):
             raise ModelError(f"{value}: no such checkpoint directory. Train one with `python -m train.pretrain` "
                              f"(writes {DEFAULT_CKPT}), or pass --ckpt DIR or --export FILE")
         try:

@@ -17,6 +17,7 @@ import dataclasses
 import pathlib
 import sys
 
+from jaxgrasp.pretrained import output_stem, reference
 from train.model_args import ModelChoice, add_model_arguments, build_detector, model_choice
 
 
@@ -53,8 +54,7 @@ def main(argv=None) -> int:
     cfg = parse_args(argv)
     kind, value = cfg.model.source
     # Outputs go next to the checkpoint or export, or into the working directory for a shipped model.
-    shipped = kind == "pretrained" or value.startswith("pretrained:")
-    model_path = pathlib.Path(value.removeprefix("pretrained:")).absolute() if shipped else pathlib.Path(value)
+    model_path = output_stem(reference(value) if kind == "pretrained" else value)
     from jaxgrasp.data.images import read_rgb
     from jaxgrasp.detect import predict_frame
     from jaxgrasp.frames import read_depth_file

@@ -14,12 +14,21 @@ from jaxgrasp.training.config import add_flags, from_args
 from jaxgrasp.training.recipes import parse_with_recipe
 
 
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m train.pretrain", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_flags(p)
+    distributed.add_flags(p)
+    return p
+
+
+def parse_config(argv):
+    """The TrainConfig these flags give (benchmarks build their runs from the command a user would type)."""
+    return from_args(parse_with_recipe(parser(), argv))
+
+
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m train.pretrain", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_flags(parser)
-    distributed.add_flags(parser)
-    args = parse_with_recipe(parser, argv)
+    args = parse_with_recipe(parser(), argv)
     config = from_args(args)
     distributed.initialize_from_args(args)  # several processes: jax.distributed, before any JAX computation
     from jaxgrasp.training.loop import fit  # after flag parsing, so --help stays instant

@@ -90,9 +90,33 @@ def names() -> list[str]:
     return sorted(MODELS)
 
 
+def name_of(value: str | os.PathLike) -> str | None:
+    """NAME of a 'pretrained:NAME' reference; None for anything else (a checkpoint directory)."""
+    value = os.fspath(value)
+    return value[len(PREFIX):] if value.startswith(PREFIX) else None
+
+
+def reference(name: str) -> str:
+    """'pretrained:NAME', whether or not `name` carries the prefix."""
+    return PREFIX + name.removeprefix(PREFIX)
+
+
+def findable(value: str | os.PathLike) -> bool:
+    """What a checkpoint flag takes: a shipped model's reference or an existing directory (checked before
+    JAX starts, so a typo fails at once)."""
+    return name_of(value) is not None or pathlib.Path(value).is_dir()
+
+
+def output_stem(value: str | os.PathLike) -> pathlib.Path:
+    """What files made from a checkpoint are named after: the checkpoint directory, or for a shipped model
+    its name in the working directory (the package's folder may not be writable)."""
+    name = name_of(value)
+    return pathlib.Path(value if name is None else name).absolute()
+
+
 def get(name: str) -> PretrainedModel:
     """The registry entry of `name` (with or without the 'pretrained:' prefix)."""
-    name = name[len(PREFIX):] if name.startswith(PREFIX) else name
+    name = name.removeprefix(PREFIX)
     try:
         return MODELS[name]
     except KeyError:

@@ -1,7 +1,7 @@
 """Named recipes: the defaults that work for one kind of data, selected with `--recipe NAME`.
 
 A recipe only replaces defaults: every flag given on the command line still wins. The figures behind each
-choice are in docs/results.md ("Real Cornell crops").
+choice are in docs/real-crops.md.
 """
 
 from __future__ import annotations
