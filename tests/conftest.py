@@ -28,12 +28,17 @@ def authors_weights() -> pathlib.Path:
 
 
 def pytest_configure(config):
-    """Share compiled XLA programs between the many tiny runs of one session (they compile the same nets)."""
+    """Share compiled XLA programs between the many tiny runs of one session (they compile the same nets):
+    through the environment, the test workers (pytest-xdist) and every process a test starts (commands,
+    benchmarks, notebook kernels) use the one cache too."""
     import tempfile
 
     import jax
 
     cache = os.environ.get("JAXGRASP_TEST_XLA_CACHE") or tempfile.mkdtemp(prefix="jaxgrasp-xla-")
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    os.environ["JAXGRASP_TEST_XLA_CACHE"] = cache
+    settings = {"jax_compilation_cache_dir": cache, "jax_persistent_cache_min_compile_time_secs": 0.5,
+                "jax_persistent_cache_min_entry_size_bytes": 0}
+    for name, value in settings.items():
+        jax.config.update(name, value)
+        os.environ.setdefault(name.upper(), str(value))

@@ -6,7 +6,6 @@ import pathlib
 import subprocess
 import sys
 
-import jax
 import pytest
 
 BENCH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
@@ -18,10 +17,7 @@ ENV_KEYS = {"device", "cores", "allocator", "jax", "jaxlib", "flax", "torch", "t
 def run_quick(script: str, tmp_path) -> dict:
     pytest.importorskip("torch")
     out = tmp_path / f"{script}.json"
-    env = dict(os.environ)
-    cache = jax.config.jax_compilation_cache_dir  # the test session's (conftest): reruns skip compiles
-    if cache:
-        env.setdefault("JAX_COMPILATION_CACHE_DIR", cache)
+    env = dict(os.environ)  # with the session's XLA cache (conftest): reruns skip compiles
     # One torch thread: the smoke run must not depend on the machine being idle (2 OpenMP threads on a busy
     # 2-core machine stall for seconds).
     proc = subprocess.run([sys.executable, str(BENCH / f"{script}.py"), "--quick", "--threads", "1", "--out", str(out)],

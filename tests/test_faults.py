@@ -120,10 +120,7 @@ def test_sigterm_writes_a_checkpoint_and_resume_is_bit_exact(point, data_root, t
 
 def _command(args, env_extra) -> subprocess.CompletedProcess:
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1", "JAXGRASP_NO_TUNING": "1",
-           "JAX_PLATFORMS": "cpu", **env_extra}
-    cache = jax.config.jax_compilation_cache_dir
-    if cache:
-        env.update(JAX_COMPILATION_CACHE_DIR=cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
+           "JAX_PLATFORMS": "cpu", **env_extra}  # with the session's XLA cache (conftest)
     return subprocess.run([sys.executable, "-m", "train.pretrain", *args], env=env, cwd=REPO, capture_output=True,
                           text=True, timeout=600)
 

@@ -209,10 +209,7 @@ def test_report_from_made_up_results(tmp_path):
 
 # --------------------------------------------------------------------------------------- the quick run
 def _quick(out: pathlib.Path, cache: pathlib.Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, JAXGRASP_CACHE=str(cache))
-    xla_cache = jax.config.jax_compilation_cache_dir  # the test session's (conftest): reruns skip compiles
-    if xla_cache:
-        env.setdefault("JAX_COMPILATION_CACHE_DIR", xla_cache)
+    env = dict(os.environ, JAXGRASP_CACHE=str(cache))  # with the session's XLA cache (conftest)
     proc = subprocess.run([sys.executable, "-m", "benchmarks.paper", "--quick", "--out", str(out)],
                           check=False, cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
