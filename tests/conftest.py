@@ -27,6 +27,17 @@ def authors_weights() -> pathlib.Path:
     return WEIGHTS
 
 
+# The files whose tests take minutes, longest first: run first, so that the test workers (`-n 2 --dist
+# loadfile`, the README's command) share them out and the many short files fill in around them.
+LONG_FILES = ("test_distributed.py", "test_paper.py", "test_benchmarks.py", "test_faults.py", "test_training.py",
+              "test_pretrained.py", "test_finetune.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONG_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FILES)))  # stable: in-file order kept
+
+
 def pytest_configure(config):
     """Share compiled XLA programs between the many tiny runs of one session (they compile the same nets):
     through the environment, the test workers (pytest-xdist) and every process a test starts (commands,

@@ -85,8 +85,8 @@ def runs(tmp_path_factory):
     data = tmp / "data"
     generate_dataset(data, 16, seed=5)
     tiny = [*TINY, "--dataset-path", str(data)]
+    # the 1-process run goes on beside the 2-process one: each compiles on one core for most of its time
     one = _start(["train.pretrain", *tiny, "--outdir", str(tmp / "one")], _env(2), tmp / "one.log")
-    _finish(one, tmp / "one.log")
 
     # killed: the two processes started by hand, as a cluster launcher does; process 1 is killed once the
     # first epoch's checkpoint is complete (orbax renames a step's directory into place when it is)
@@ -107,6 +107,7 @@ def runs(tmp_path_factory):
     resumed = _start(["train.launch", "--no-pin", "--processes", "2", "--", "train.pretrain", *tiny, "--outdir",
                       str(tmp / "killed"), "--resume"], _env(1), tmp / "resumed.log")
     resumed_log = _finish(resumed, tmp / "resumed.log")
+    _finish(one, tmp / "one.log")
     return {"one": _result(tmp / "one"), "resumed": _result(tmp / "killed"), "resumed_log": resumed_log,
             "steps_at_kill": steps_at_kill, "tmp": tmp}
 
