@@ -106,22 +106,46 @@ def predictor(fmt: str, path: pathlib.Path, sidecar: Mapping[str, Any]) -> Predi
 
 
 def read_sidecar(path: str | os.PathLike) -> dict:
-    """The JSON sidecar of an export (``<file>.json``; for TorchScript also the copy inside the file)."""
+    """The JSON sidecar of an export (``<file>.json``; for TorchScript also the copy inside the file), checked:
+    a missing, unreadable (not JSON, truncated, not an object) or other-version sidecar is one `ExportError`
+    naming the file and what is wrong."""
     path = pathlib.Path(path)
     side = sidecar_path(path)
     if side.is_file():
         try:
-            data = json.loads(side.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ExportError(f"{side}: unreadable export sidecar ({exc})") from exc
+            data = json.loads(side.read_bytes().decode("utf-8"))
+        except (OSError, ValueError) as exc:  # ValueError: JSONDecodeError and UnicodeDecodeError
+            raise ExportError(f"{side}: export sidecar is not readable JSON, it may be truncated or corrupt "
+                              f"({exc}); write the export again with python -m train.export") from exc
+        where = side
     else:
         data = _embedded_sidecar(path)
         if data is None:
             raise ExportError(f"{path}: no sidecar {side.name} beside it; it records the network and the input "
                               f"spec the export needs (write exports with python -m train.export)")
-    if data.get("jaxgrasp_export") != SIDECAR_VERSION or data.get("format") not in FORMATS:
-        raise ExportError(f"{side}: not a jaxgrasp export sidecar of version {SIDECAR_VERSION}")
+        where = f"{path} (its embedded {TORCHSCRIPT_EXTRA})"
+    _check_sidecar(data, where)
     return data
+
+
+SIDECAR_KEYS = ("format", "outputs", "input")  # what every reader of a sidecar needs beyond its version
+
+
+def _check_sidecar(data: Any, where) -> None:
+    if not isinstance(data, dict):
+        raise ExportError(f"{where}: export sidecar must be a JSON object, got {type(data).__name__}")
+    if "jaxgrasp_export" not in data:
+        raise ExportError(f"{where}: not a jaxgrasp export sidecar (no 'jaxgrasp_export' version field)")
+    version = data["jaxgrasp_export"]
+    if version != SIDECAR_VERSION:
+        raise ExportError(f"{where}: export sidecar version {version!r}, but this jaxgrasp reads version "
+                          f"{SIDECAR_VERSION}; write the export again with this version (python -m train.export)")
+    missing = [k for k in SIDECAR_KEYS if k not in data]
+    if missing:
+        raise ExportError(f"{where}: export sidecar lacks {', '.join(map(repr, missing))}")
+    if data["format"] not in FORMATS:
+        raise ExportError(f"{where}: unknown export format {data['format']!r} in the sidecar; expected one of "
+                          f"{', '.join(FORMATS)}")
 
 
 def _embedded_sidecar(path: pathlib.Path) -> dict | None:

@@ -1,8 +1,8 @@
 """jaxgrasp.detect / jaxgrasp.frames and train.predict: one camera frame in, full-frame grasps out, the same
 through JAX and through a torch export (which runs without JAX), with clear errors for frames it cannot take.
 
-Only the tests of a torch export need torch (the `tiny` fixture skips them without it); the rest needs numpy
-and JAX."""
+Only the tests of an export need torch (they skip without it, or with a torch that fails to import: the `tiny`
+fixture and `_needs_torch`); the rest needs numpy and JAX."""
 
 import json
 import math
@@ -11,14 +11,17 @@ import subprocess
 import sys
 
 import cv2
+import jax
 import numpy as np
 import pytest
 
+from jaxgrasp import models
 from jaxgrasp.checkpoint import save_variables
 from jaxgrasp.data.images import write_depth
 from jaxgrasp.data.synthetic import generate_sample
 from jaxgrasp.decode import decode_distance
 from jaxgrasp.detect import GraspDetector, grasps_to_json
+from jaxgrasp.export_runtime import ExportError
 from jaxgrasp.frames import FrameError, InputSpec, read_depth_file
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -38,11 +41,17 @@ def tiny_ckpt(tmp_path_factory):
     return directory
 
 
+def _needs_torch():
+    """torch, or a skip where it is missing or fails to import (an export test's first line)."""
+    torch = pytest.importorskip("torch", exc_type=ImportError)
+    torch.set_num_threads(2)
+    return torch
+
+
 @pytest.fixture(scope="module")
 def tiny(tiny_ckpt):
     """(checkpoint dir, its torch export result); skips without torch."""
-    torch = pytest.importorskip("torch")
-    torch.set_num_threads(2)
+    _needs_torch()
     from jaxgrasp import export
 
     return tiny_ckpt, export.export_checkpoint(tiny_ckpt, "torch")
@@ -74,6 +83,23 @@ def test_jax_and_torch_export_give_the_same_grasps(tiny, jax_detector, scene):
     # full-frame pixels: every centre inside the 200-px centre crop of the 640x480 frame
     assert all(220 - 1 <= g.x <= 420 and 140 - 1 <= g.y <= 340 for g in by_jax)
     assert abs(by_jax[0].width - 0.2 * 150 * SCALE) < 0.35 * 150 * SCALE  # width bias 0.2 -> ~94 px, not ~30
+
+
+@pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
+@pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
+def test_jax_torchscript_and_onnx_exports_detect_the_same_grasps(fmt, tiny_ckpt, jax_detector, scene):
+    """GraspDetector.from_export on a TorchScript and an ONNX export of the checkpoint: the grasps of the JAX
+    detector on the same frame (centres within a pixel, angle, width and quality within float rounding)."""
+    _needs_torch()
+    if fmt == "onnx":
+        pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install 'jaxgrasp[onnx]')")
+    from jaxgrasp import export
+
+    exported = export.export_checkpoint(tiny_ckpt, fmt)  # next to the checkpoint: tiny.torchscript.pt, tiny.onnx
+    detector = GraspDetector.from_export(exported.path, **ALL_PEAKS)
+    assert detector.source == f"{exported.path} ({fmt})" and detector.spec == jax_detector.spec
+    by_export = detector.detect(depth=scene.depth, max_grasps=5)
+    _assert_same_grasps(jax_detector.detect(depth=scene.depth, max_grasps=5), by_export)  # two or more
 
 
 def test_export_detects_in_a_process_without_jax(tiny, jax_detector, scene, tmp_path):
@@ -172,6 +198,44 @@ def test_a_known_object_is_found_where_it_is_in_the_frame():
     assert (h.x, h.y) == (g.x, g.y)
 
 
+@pytest.mark.parametrize("channels", [("rgb",), ("depth", "rgb")])
+def test_rgb_and_rgbd_networks_detect_in_frame_pixels_and_refuse_wrong_channels(channels, tmp_path, scene):
+    """A 3-channel (RGB) and a 4-channel (RGB-D) network from a checkpoint: the detector takes the channels
+    its config names, returns each decoded peak mapped from input to frame pixels, and refuses a frame that
+    lacks a channel or has the wrong number of colour channels."""
+    network = {"name": "squeezenet", "options": {"in_channels": {("rgb",): 3, ("depth", "rgb"): 4}[channels]}}
+    variables = jax.device_get(models.random_variables(models.build_network(network), 1))
+    config = dict(CONFIG, use_depth="depth" in channels, use_rgb=True)
+    save_variables(tmp_path / "net.ckpt", variables, network, config=config)
+    detector = GraspDetector.from_checkpoint(tmp_path / "net.ckpt", **ALL_PEAKS)
+    assert detector.spec.channels == channels and detector.spec.in_channels == network["options"]["in_channels"]
+
+    depth, rgb = scene.depth[40:340, 10:610], scene.rgb[40:340, 10:610]  # a 600x300 frame: its crop is off-centre
+    detection = detector.detect_frame(depth=depth if "depth" in channels else None, rgb=rgb, max_grasps=3)
+    assert detection.frame.image.shape == (64, 64, network["options"]["in_channels"])
+    assert detection.frame.frame_shape == (300, 600) and 1 <= len(detection.grasps) <= 3
+    from jaxgrasp.decode import decode_maps
+
+    in_input = decode_maps(detection.maps, max_grasps=3, min_distance=detector.peak_spacing, threshold=-math.inf)
+    cx, cy = (600 - 200) // 2 + 99.5, (300 - 200) // 2 + 99.5  # the crop's centre in the frame
+    want = sorted(((cx + (g.x - 31.5) * SCALE, cy + (g.y - 31.5) * SCALE) for g in in_input))
+    got = sorted((g.x, g.y) for g in detection.grasps)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert all(200 - 1 <= x <= 400 and 50 - 1 <= y <= 250 for x, y in got)
+
+    missing = "depth" if "depth" in channels else "rgb"
+    with pytest.raises(FrameError, match=f"trained on {' [+] '.join(channels)} but {missing} was not given"):
+        detector.detect(depth=depth, rgb=None) if missing == "rgb" else detector.detect(rgb=rgb)
+    with pytest.raises(FrameError, match=r"rgb must be \(H, W, 3\) uint8, got shape \(300, 600, 4\).*rgb\[:, :, :3\]"):
+        detector.detect(depth=depth, rgb=np.concatenate([rgb, rgb[..., :1]], axis=2))
+    with pytest.raises(FrameError, match="got a grey"):
+        detector.detect(depth=depth, rgb=rgb[..., 0])
+    # a checkpoint whose config names other channels than its network takes is refused, naming both
+    save_variables(tmp_path / "depth-config.ckpt", variables, network, config=CONFIG)
+    with pytest.raises(ExportError, match=f"takes {network['options']['in_channels']} input channel.*depth \\(1\\)"):
+        GraspDetector.from_checkpoint(tmp_path / "depth-config.ckpt")
+
+
 def test_peak_spacing_matches_evaluation():
     def frame_distance(spec):  # what the detector decodes with
         return GraspDetector(predict=None, spec=spec, source="spacing only").peak_spacing
@@ -243,6 +307,10 @@ def test_predict_on_a_real_cornell_sample(tiny, real_data, tmp_path, capsys):
     assert 1 <= len(record["grasps"]) == len(by_jax) <= 3
     for got, want in zip(record["grasps"], grasps_to_json(by_jax)):
         assert abs(got["x"] - want["x"]) <= 1.0 and abs(got["y"] - want["y"]) <= 1.0
+    # each one a grasp of the frame: inside the 200-px centre crop, above the 0.2 decode floor, quality <= 1
+    for g in record["grasps"]:
+        assert 220 - 1 <= g["x"] <= 420 and 140 - 1 <= g["y"] <= 340 and g["width"] > 0
+        assert 0.2 < g["quality"] <= 1.0 and math.isfinite(g["angle"])
 
 
 def test_predict_without_arguments_runs_the_default_checkpoint_on_a_synthetic_scene(tiny_ckpt, tmp_path,

@@ -4,6 +4,7 @@ loads the export."""
 
 import json
 import pathlib
+import re
 import shutil
 import sys
 
@@ -11,7 +12,7 @@ import jax
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+torch = pytest.importorskip("torch", exc_type=ImportError)  # also a torch that is broken
 
 from jaxgrasp import export, export_runtime, models  # noqa: E402
 from jaxgrasp.checkpoint import save_variables  # noqa: E402
@@ -40,6 +41,13 @@ def torch_export(tiny_ckpt) -> export.ExportResult:
     return export.export_checkpoint(tiny_ckpt)
 
 
+@pytest.fixture(scope="module")
+def onnx_export(tiny_ckpt) -> export.ExportResult:
+    """The default ONNX export of the tiny checkpoint (next to it), run through onnxruntime in its parity check."""
+    pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install 'jaxgrasp[onnx]')")
+    return export.export_checkpoint(tiny_ckpt, "onnx")
+
+
 def _jax_maps(x):
     return {k: np.asarray(v) for k, v in export.jax_forward(NETWORK)(tiny_variables(), x).items()}
 
@@ -47,11 +55,12 @@ def _jax_maps(x):
 @pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
 @pytest.mark.parametrize("fmt, name", [("torch", None), ("torch", "weights.pt"), ("torchscript", None),
                                        ("onnx", None)])
-def test_each_format_round_trips_with_parity(tiny_ckpt, torch_export, tmp_path, fmt, name):
-    if fmt == "onnx":
-        pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install 'jaxgrasp[onnx]')")
+def test_each_format_round_trips_with_parity(tiny_ckpt, torch_export, tmp_path, fmt, name, request):
     out = tmp_path / name if name else None
-    result = torch_export if (fmt, name) == ("torch", None) else export.export_checkpoint(tiny_ckpt, fmt, out)
+    if fmt == "onnx":  # the module's export (skips without onnxruntime), also used by the batch test
+        result = request.getfixturevalue("onnx_export")
+    else:
+        result = torch_export if (fmt, name) == ("torch", None) else export.export_checkpoint(tiny_ckpt, fmt, out)
     assert result.max_abs_diff < 1e-4
     assert result.checked == f"the written {fmt} file"
     expected = out or tiny_ckpt.parent / ("tiny" + export_runtime.SUFFIXES[fmt])  # default: next to the checkpoint
@@ -94,6 +103,56 @@ def test_broken_export_fails_parity_and_writes_nothing(tiny_ckpt, torch_export, 
             export.export_checkpoint(tiny_ckpt, fmt, out)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.safetensors", "old.safetensors.json"]  # no temps
     assert (old.read_bytes(), export_runtime.sidecar_path(old).read_text()) == before  # the earlier export is untouched
+
+
+def test_onnx_export_runs_a_batch_of_frames_row_by_row_as_one_frame_each(onnx_export):
+    """The exported graph's batch axis is dynamic: 3 different frames in one call give each frame's own maps."""
+    import onnxruntime
+
+    session = onnxruntime.InferenceSession(str(onnx_export.path), providers=["CPUExecutionProvider"])
+    assert [i.shape[0] for i in session.get_inputs() + session.get_outputs()] == ["batch"] * 5
+    model = export_runtime.load_export(onnx_export.path)
+    frames = np.concatenate([export.sample_input(onnx_export.input_spec, seed=s) for s in (1, 2, 3)])
+    batch = model.predict(frames)
+    assert {k: v.shape for k, v in batch.items()} == {k: (3, 64, 64, 1) for k in ("quality", "cos", "sin", "width")}
+    for row in range(3):
+        one = model.predict(frames[row:row + 1])
+        for key in one:
+            np.testing.assert_allclose(batch[key][row], one[key][0], rtol=1e-5, atol=1e-5, err_msg=key)
+    assert np.max(np.abs(batch["quality"][0] - batch["quality"][1])) > 1e-3  # the rows differ: different frames
+
+
+def _bad_sidecars(good: bytes) -> dict:
+    version = json.loads(good)
+    version["jaxgrasp_export"] = 2
+    return {"not JSON": b"this is not JSON\n", "truncated": good[: len(good) // 2], "binary": b"\x80\xff\x00\x13PK",
+            "not an object": b"[1, 2, 3]", "wrong version": json.dumps(version).encode()}
+
+
+BAD_SIDECAR_ERRORS = {
+    "missing": r"no sidecar tiny\.safetensors\.json beside it; it records the network and the input spec",
+    "not JSON": r"export sidecar is not readable JSON, it may be truncated or corrupt",
+    "truncated": r"export sidecar is not readable JSON, it may be truncated or corrupt",
+    "binary": r"export sidecar is not readable JSON, it may be truncated or corrupt",
+    "not an object": r"export sidecar must be a JSON object, got list",
+    "wrong version": r"export sidecar version 2, but this jaxgrasp reads version 1; write the export again",
+}
+
+
+@pytest.mark.parametrize("case", BAD_SIDECAR_ERRORS)
+def test_a_bad_sidecar_is_one_clear_error_naming_the_file(torch_export, tmp_path, case):
+    """load_export and GraspDetector.from_export: an ExportError naming the file and what is wrong, not a
+    KeyError, AttributeError or JSONDecodeError from deep inside."""
+    from jaxgrasp.detect import GraspDetector
+
+    weights = shutil.copy(torch_export.path, tmp_path / "tiny.safetensors")
+    side = export_runtime.sidecar_path(weights)
+    if case != "missing":
+        side.write_bytes(_bad_sidecars(torch_export.sidecar.read_bytes())[case])
+    named = re.escape(str(weights if case == "missing" else side)) + ": "
+    for load in (export_runtime.load_export, GraspDetector.from_export):
+        with pytest.raises(export_runtime.ExportError, match=named + BAD_SIDECAR_ERRORS[case]):
+            load(weights)
 
 
 def test_input_spec_defaults_are_the_training_defaults():
