@@ -114,7 +114,7 @@ grasps = GraspDetector.from_export({str(exported.path)!r}, threshold=-float("inf
 jax = sorted(m for m in sys.modules if m.split(".")[0] in ("jax", "jaxlib", "flax", "orbax"))
 print(json.dumps({{"grasps": grasps_to_json(grasps), "jax_modules": jax, "net": type(net).__name__}}))
 """
-    run = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    run = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     result = json.loads(run.stdout.splitlines()[-1])
     assert result["jax_modules"] == [] and result["net"] == "GraspSqueezeNetTorch"

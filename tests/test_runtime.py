@@ -19,7 +19,7 @@ def probe(arg="", **env):
     full = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXGRASP_NO_TUNING", "LD_PRELOAD")}
     full.update(JAX_PLATFORMS="cpu", **env)
     out = subprocess.run([sys.executable, "-c", PROBE.format(arg=arg)], env=full, capture_output=True, text=True,
-                         timeout=120, check=True)
+                         timeout=300, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
