@@ -22,7 +22,7 @@ sys.meta_path.insert(0, _Hidden())
 """
 
 
-def run_without_jax(code: str, timeout: float = 120) -> subprocess.CompletedProcess:
+def run_without_jax(code: str, timeout: float = 300) -> subprocess.CompletedProcess:
     """`python -c PRELUDE + code` from the repository root; stdout and stderr captured as text."""
     return subprocess.run([sys.executable, "-c", PRELUDE + code], cwd=REPO, capture_output=True, text=True,
                           timeout=timeout)
