@@ -212,15 +212,42 @@ def test_hand_eye_within_0p1_deg_and_1_mm_at_moderate_noise():
     assert e[:, 0].mean() < 0.06 and e[:, 1].mean() < 0.6  # means over these 10 seeds: 0.031 deg, 0.31 mm
 
 
-def test_hand_eye_no_worse_than_opencv_park():
-    ours, park = _errors("ours"), _errors("park")
-    assert np.all(ours.mean(axis=0) <= 1.1 * park.mean(axis=0)), (ours.mean(axis=0), park.mean(axis=0))
-    # Same estimator and pairs as cv2's CALIB_HAND_EYE_PARK: the same answer, which pins the conventions.
-    p = synthetic_poses(N_POSES, 0)
-    assert np.allclose(calibrate_hand_eye(list(p.end_poses), list(p.marker_poses)),
-                       opencv_hand_eye(p.end_poses, p.marker_poses, "park"), atol=1e-9)
-    tsai = _errors("tsai")
-    assert np.all(ours.mean(axis=0) <= 1.1 * tsai.mean(axis=0))
+def _cv2_hand_eye(poses: PoseSet, method: int) -> np.ndarray:
+    """cv2.calibrateHandEye called here, not through jaxgrasp.robot: gripper2base = T_base_end, target2cam =
+    T_cam_marker, and it returns cam2gripper = T_end_cam."""
+    R, t = cv2.calibrateHandEye([e[:3, :3] for e in poses.end_poses], [e[:3, 3] for e in poses.end_poses],
+                                [m[:3, :3] for m in poses.marker_poses], [m[:3, 3] for m in poses.marker_poses],
+                                method=method)
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = R, t.reshape(3)
+    return X
+
+
+def _error_vs_truth(X, truth) -> tuple[float, float]:
+    """(rotation deg, translation mm), computed here rather than by jaxgrasp.robot.transform_error."""
+    deg = np.degrees(Rotation.from_matrix(X[:3, :3] @ truth[:3, :3].T).magnitude())
+    return float(deg), 1000.0 * float(np.linalg.norm(X[:3, 3] - truth[:3, 3]))
+
+
+@pytest.mark.parametrize("noise", [(MODERATE_ROTATION_NOISE_DEG, MODERATE_TRANSLATION_NOISE_MM), (0.3, 2.0)],
+                         ids=["moderate", "high"])
+def test_hand_eye_no_worse_than_opencv_park(noise):
+    """Our Park-Martin solve (numpy, jaxgrasp.robot.handeye: no OpenCV inside) against cv2.calibrateHandEye
+    PARK and TSAI on the same noisy poses, both scored against the known mount, seed by seed."""
+    ours, park, tsai = [], [], []
+    for seed in range(6):
+        p = synthetic_poses(N_POSES, seed, rotation_noise_deg=noise[0], translation_noise_mm=noise[1])
+        ours.append(_error_vs_truth(calibrate_hand_eye(list(p.end_poses), list(p.marker_poses)), p.T_end_cam))
+        park.append(_error_vs_truth(_cv2_hand_eye(p, cv2.CALIB_HAND_EYE_PARK), p.T_end_cam))
+        tsai.append(_error_vs_truth(_cv2_hand_eye(p, cv2.CALIB_HAND_EYE_TSAI), p.T_end_cam))
+    ours, park, tsai = np.array(ours), np.array(park), np.array(tsai)
+    assert park[:, 0].min() > 0.005 and park[:, 1].min() > 0.01  # the noise is felt: no tie at zero
+    # seed by seed no worse than OpenCV's PARK, to 1% (the same method: they agree to float precision)
+    assert np.all(ours <= 1.01 * park + 1e-9), (ours, park)
+    assert np.all(ours.mean(axis=0) <= 1.1 * tsai.mean(axis=0)), (ours.mean(axis=0), tsai.mean(axis=0))
+    # the library's own cv2 wrapper (train.calibrate's comparison table) is that same cv2 call
+    assert np.allclose(opencv_hand_eye(p.end_poses, p.marker_poses, "park"), _cv2_hand_eye(p, cv2.CALIB_HAND_EYE_PARK),
+                       atol=1e-12)
 
 
 def test_residuals_grow_with_a_wrong_transform():
@@ -351,3 +378,70 @@ def test_bad_pose_file_names_the_entry(tmp_path):
     path.write_text(json.dumps([{"end": np.eye(4).tolist()}]))
     with pytest.raises(ValueError, match="entry 0 must be an object with 'end' and 'marker'"):
         load_poses(path)
+
+
+def _write_text(path, text):
+    path.write_text(text)
+    return path
+
+
+def _write_pose_file(path, poses) -> pathlib.Path:
+    path.write_text(json.dumps([{"end": e.tolist(), "marker": m.tolist()} for e, m in poses]))
+    return path
+
+
+def _nan_poses(path):
+    entries = [{"end": e.tolist(), "marker": m.tolist()} for e, m in _six_poses()]
+    entries[2]["end"][0][3] = float("nan")  # json writes NaN, which json (and so the reader) reads back
+    path.write_text(json.dumps(entries))
+    return path
+
+
+def _six_poses():
+    p = synthetic_poses(6, 0)
+    return list(zip(p.end_poses, p.marker_poses))
+
+
+# case -> (the argv, given the folder, what the one error line says; {file} is the pose file)
+BAD_CALIBRATE_INPUT = {
+    "missing pose file": (lambda d: ["--poses", str(d / "missing.json")], "--poses {file}: no such file"),
+    "not JSON": (lambda d: ["--poses", str(_write_text(d / "bad.json", "[{'end': "))], "{file}: not valid JSON"),
+    "NaN pose": (lambda d: ["--poses", str(_nan_poses(d / "nan.json"))],
+                 "{file}: entry 2 'end': contains NaN or infinite entries"),
+    "all poses the same": (lambda d: ["--poses", str(_write_pose_file(d / "same.json", _six_poses()[:1] * 6))],
+                           "{file}: the end effector barely rotates"),
+    "too few poses": (lambda d: ["--poses", str(_write_pose_file(d / "few.json", _six_poses()[:2]))],
+                      "{file}: hand-eye calibration needs at least 3 poses"),
+    "bad --pairs": (lambda d: ["--pairs", "nope"], "argument --pairs: invalid choice: 'nope'"),
+    "unknown flag": (lambda d: ["--bogus", "1"], "unrecognized arguments: --bogus 1"),
+    "--num-poses 2": (lambda d: ["--num-poses", "2", "--demo-dir", str(d)], "--num-poses 2: hand-eye calibration"),
+}
+
+
+@pytest.mark.parametrize("case", BAD_CALIBRATE_INPUT)
+def test_a_bad_calibrate_input_is_one_line_naming_it(case, tmp_path, capsys):
+    from jaxgrasp.errors import run_main
+    from train import calibrate
+
+    make_argv, expected = BAD_CALIBRATE_INPUT[case]
+    argv = make_argv(tmp_path)
+    with pytest.raises(SystemExit) as stopped:
+        run_main(calibrate.main, argv)
+    err = capsys.readouterr().err
+    assert stopped.value.code == 2, err
+    lines = err.strip().splitlines()
+    (line,) = [x for x in lines if "error:" in x]  # the one error line ...
+    file = argv[argv.index("--poses") + 1] if "--poses" in argv else None
+    assert expected.format(file=file) in line, err  # ... names the file or flag and what is wrong
+    # argparse's errors come after its usage, which is one line here; nothing else, no traceback
+    assert "Traceback" not in err and len(lines) <= 2, err
+    assert not list(tmp_path.glob("*_hand_eye.json")) and not (tmp_path / "hand_eye_demo_result.json").exists()
+
+
+def test_calibrate_command_line_errors_go_through_run_main(tmp_path):
+    """`python -m train.calibrate` itself: a not-JSON pose file, one line and exit code 2."""
+    bad = _write_text(tmp_path / "bad.json", "not json")
+    proc = subprocess.run([sys.executable, "-m", "train.calibrate", "--poses", str(bad)], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert f"error: {bad}: not valid JSON" in proc.stderr and "Traceback" not in proc.stderr

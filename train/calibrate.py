@@ -48,7 +48,9 @@ SETUPS = ("eye-in-hand", "eye-to-hand")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
+    # a one-line usage: a bad flag reads as that line and the error (the full list is --help's)
     parser = argparse.ArgumentParser(prog="python -m train.calibrate", description=__doc__,
+                                     usage="%(prog)s [--poses FILE | --images DIR --board SPEC] [options]",
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--setup", choices=SETUPS, default=None,
                         help="camera mount: eye-in-hand (on the end effector; finds T_end_cam) or eye-to-hand "

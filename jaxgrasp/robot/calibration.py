@@ -46,6 +46,7 @@ import numpy as np
 from jaxgrasp.robot.files import read_json_file
 from jaxgrasp.robot.handeye import (
     SETUPS,
+    HandEyeError,
     HandEyeResiduals,
     calibrate_hand_eye,
     hand_eye_residuals,
@@ -245,7 +246,10 @@ def calibrate_poses(poses: PoseSet, out_path=None, *, pairs: str = "all", poses_
     one and with OpenCV's solvers, and write the result file if out_path."""
     setup = setup or poses.setup
     E, M = list(poses.end_poses), list(poses.marker_poses)
-    X = calibrate_hand_eye(E, M, pairs=pairs, setup=setup)
+    try:
+        X = calibrate_hand_eye(E, M, pairs=pairs, setup=setup)
+    except HandEyeError as exc:  # too few or degenerate poses: say which file holds them
+        raise exc if poses_file is None else HandEyeError(f"{poses_file}: {exc}") from exc
     res = hand_eye_residuals(E, M, X, pairs=pairs, setup=setup)
     truth = poses.truth
     error = transform_error(X, truth) if truth is not None else None
