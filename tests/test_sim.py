@@ -5,6 +5,7 @@ and the benchmark / data-set commands write what they promise. Tests that need p
 import dataclasses
 import json
 import math
+import re
 
 import cv2
 import numpy as np
@@ -203,6 +204,7 @@ def _outcomes(record):
 def test_benchmark_is_deterministic_for_a_seed_and_writes_its_record(pb, tmp_path):
     from jaxgrasp.sim.benchmark import BenchmarkConfig, run_benchmark
     from jaxgrasp.sim.policies import RandomPolicy
+    from jaxgrasp.sim.stats import wilson_interval
 
     config = BenchmarkConfig(trials=3, seed=7, pictures=1)
     a = run_benchmark(RandomPolicy(), config, tmp_path / "a")
@@ -211,23 +213,50 @@ def test_benchmark_is_deterministic_for_a_seed_and_writes_its_record(pb, tmp_pat
     c = run_benchmark(RandomPolicy(), BenchmarkConfig(trials=3, seed=8, pictures=0))
     assert _outcomes(c) != _outcomes(a)
     stored = json.loads((tmp_path / "a" / "benchmark.json").read_text())
-    assert stored["summary"]["trials"] == 3 and stored["object_split"]["test"] == object_split()["test"]
+    assert stored["object_split"]["test"] == object_split()["test"]
+    assert _outcomes(stored) == _outcomes(a)  # the file holds the run's own trials
+    # isolated: one attempt per trial, whose outcome is the trial's; the summary counts those
+    assert all(len(t["attempts"]) == 1 and t["success"] == t["attempts"][0]["success"] for t in stored["trials"])
+    won = sum(t["success"] for t in stored["trials"])
     s = stored["summary"]
-    assert s["success_rate"] == sum(t["success"] for t in stored["trials"]) / 3
-    assert 0 <= s["success_ci95"][0] <= s["success_rate"] <= s["success_ci95"][1] <= 1
-    assert (tmp_path / "a" / "trial000_attempt0.png").is_file() and len(stored["pictures"]) == 1
+    assert (s["trials"], s["attempts"], s["successes"], s["success_rate"]) == (3, 3, won, won / 3)
+    assert s["success_ci95"] == pytest.approx(wilson_interval(won, 3))
+    assert (tmp_path / "a" / "trial000_attempt0.png").is_file() and stored["pictures"] == [
+        str(tmp_path / "a" / "trial000_attempt0.png")]
 
 
-def test_clutter_trial_with_the_oracle_clears_most_objects(pb):
+def test_clutter_trial_with_the_oracle_clears_most_objects(world, monkeypatch):
+    """Watched from outside the benchmark's bookkeeping: after each grasp, which objects hang in the air."""
     from jaxgrasp.sim.benchmark import BenchmarkConfig, run_benchmark
     from jaxgrasp.sim.policies import OraclePolicy
 
-    record = run_benchmark(OraclePolicy(), BenchmarkConfig(mode="clutter", trials=1, seed=3, pictures=0))
-    s = record["summary"]
-    assert s["objects"] >= 3 and s["attempts"] >= s["cleared"]
-    assert s["cleared"] >= s["objects"] - 1  # the oracle's ceiling: at most one object left on this scene
-    attempts = record["trials"][0]["attempts"]
-    assert all(a["success"] == (a["lifted"] is not None) for a in attempts)
+    real, seen = world.execute, []
+
+    def watched(target):
+        result = real(target)
+        seen.append((result, {b: (m.name, world.aabb(b)[0][2]) for b, m in world.objects.items()}))
+        return result
+
+    monkeypatch.setattr(world, "execute", watched)
+    record = run_benchmark(OraclePolicy(), BenchmarkConfig(mode="clutter", trials=1, seed=3, pictures=0),
+                           world=world)
+    (trial,) = record["trials"]
+    assert len(trial["objects"]) >= 3 and len(seen) == len(trial["attempts"])
+    assert len(trial["cleared"]) >= len(trial["objects"]) - 1  # the oracle's ceiling: at most one left here
+    height = world.trial.success_height
+    for result, bottoms in seen:
+        up = [b for b, (_, z) in bottoms.items() if z >= height]
+        assert up == ([result.lifted] if result.success else []), (result, bottoms)
+        assert all(z < 0.05 for b, (_, z) in bottoms.items() if b not in up)  # the rest stay on the table
+    # the objects counted as cleared are those seen in the air, in order; they are gone from the world, and
+    # what it still holds is exactly the objects neither cleared nor pushed out, at rest on the table
+    assert trial["cleared"] == [bottoms[r.lifted][0] for r, bottoms in seen if r.success]
+    pushed = [n for a in trial["attempts"] for n in a["pushed_out"]]
+    left = [m.name for m in world.objects.values()]
+    assert sorted(trial["objects"]) == sorted(trial["cleared"] + pushed + left)
+    assert all(world.aabb(b)[0][2] < 0.05 for b in world.objects)
+    assert record["summary"]["cleared"] == len(trial["cleared"]) and record["summary"]["objects"] == len(
+        trial["objects"])
 
 
 def test_simulate_command_falls_back_to_the_oracle(pb, tmp_path, monkeypatch, capsys):
@@ -238,7 +267,15 @@ def test_simulate_command_falls_back_to_the_oracle(pb, tmp_path, monkeypatch, ca
     out = capsys.readouterr().out
     assert "oracle: no --ckpt given" in out and "95% CI" in out and "attempts/s" in out
     assert record["policy"] == "oracle"
-    assert (tmp_path / "runs" / "simulate" / "oracle-isolated-test-s1" / "benchmark.json").is_file()
+    stored = json.loads((tmp_path / "runs" / "simulate" / "oracle-isolated-test-s1" / "benchmark.json").read_text())
+    assert _outcomes(stored) == _outcomes(record) and stored["config"]["seed"] == 1
+    # the per-trial lines, the summary line and the file tell the same story
+    per_trial = [int(m) for m in re.findall(r"trial \d/2: .*: (\d)/1 grasp\(s\) succeeded", out)]
+    assert per_trial == [int(t["success"]) for t in stored["trials"]]
+    won, trials = map(int, re.search(r"grasp success [0-9.]+% \((\d+)/(\d+) trials\)", out).groups())
+    assert (won, trials) == (sum(per_trial), 2) and won >= 1  # the oracle lifts isolated test objects
+    t = stored["summary"]["timing"]
+    assert t["attempts_per_s"] == pytest.approx(2 / t["wall_s"]) and f"{t['attempts_per_s']:.2f} attempts/s (" in out
 
 
 def test_sim_dataset_writes_cornell_samples_of_train_objects(pb, tmp_path):
@@ -246,8 +283,12 @@ def test_sim_dataset_writes_cornell_samples_of_train_objects(pb, tmp_path):
     from jaxgrasp.sim.dataset import SimDatasetConfig, make_sim_dataset
 
     info = make_sim_dataset(tmp_path / "sim", SimDatasetConfig(count=1, seed=2, centres=2, angles=3))
-    assert info["scenes"] == 1 and info["positives"] >= 1 and info["tries"] == info["positives"] + info["negatives"]
+    assert info["scenes"] == 1 and info["positives"] >= 1
     sample = CornellReader(tmp_path / "sim")[0]
+    # every written grasp is centred on the object in the written depth (above the table, 0.65 m away)
+    for rectangle in (*sample.rectangles, *sample.negatives):
+        x, y = np.round(np.asarray(rectangle, np.float64).mean(axis=0)).astype(int)
+        assert sample.depth[y, x] < 0.645, (x, y, sample.depth[y, x])
     assert sample.depth.shape == (480, 640) and sample.rgb.shape == (480, 640, 3)
     assert len(sample.rectangles) == info["positives"] and len(sample.negatives) == info["negatives"]
     assert set(sample.object_ids.tolist()) <= set(object_split()["train"])
