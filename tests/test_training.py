@@ -206,17 +206,32 @@ def test_four_device_step_equals_single_device(synthetic_root):
     assert result["relative_update_gap"] < 1e-3
 
 
-def test_evaluate_command_scores_a_checkpoint_and_draws_it(full_run, tmp_path):
+def test_evaluate_command_scores_a_checkpoint_and_draws_it(full_run, tmp_path, capsys):
     from train import evaluate as evaluate_cmd
 
     out = tmp_path / "eval.json"
     metrics = evaluate_cmd.main(["--ckpt", str(full_run.ckpt_dir), "--step", "latest", "--figure",
                                  str(tmp_path / "eval.png"), "--figure-samples", "2", "--json", str(out)])
+    printed = capsys.readouterr().out
     val_names = json.loads((full_run.log_dir / "split.json").read_text())["splits"]["val"]
     assert metrics["samples"] == len(val_names) and metrics["split"] == "val"  # the run's own split, rebuilt
-    assert metrics["val_accuracy"] == pytest.approx(full_run.metrics["val_accuracy"])
+    # the same numbers as the run's own validation of that checkpoint (loss: a continuous check, not a 0 == 0)
+    rows = [json.loads(line) for line in (full_run.log_dir / "metrics.jsonl").read_text().splitlines()]
+    for key in ("val_accuracy", "val_top5_accuracy", "val_loss"):
+        assert metrics[key] == pytest.approx(rows[-1][key], rel=1e-5), key
+    assert metrics["val_accuracy"] == pytest.approx(np.mean(metrics["per_image_top1"]))
+    assert len(metrics["per_image_top1"]) == metrics["val_images"] == len(val_names)
+    stored = json.loads(out.read_text())  # what --json wrote and the summary line printed are those numbers
+    assert {k: stored[k] for k in ("val_accuracy", "val_loss", "network")} == {
+        k: metrics[k] for k in ("val_accuracy", "val_loss", "network")} and stored["network"] == "squeezenet"
+    assert (f"top-1 accuracy {metrics['val_accuracy']:.3f}, top-5 {metrics['val_top5_accuracy']:.3f}, "
+            f"loss {metrics['val_loss']:.4f}") in printed
     assert (tmp_path / "eval.png").stat().st_size > 10_000
-    assert json.loads(out.read_text())["network"] == "squeezenet"
+    # --step picks the checkpoint: the first epoch's step scores what the first epoch's validation did
+    first = evaluate_cmd.main(["--ckpt", str(full_run.ckpt_dir), "--step", "3", "--figure",
+                               str(tmp_path / "eval3.png"), "--figure-samples", "1"])
+    assert first["val_loss"] == pytest.approx(rows[0]["val_loss"], rel=1e-5)
+    assert first["val_loss"] != pytest.approx(metrics["val_loss"], rel=1e-3)
 
 
 def test_restoring_into_another_network_names_the_parameter(full_run):
