@@ -17,6 +17,7 @@ from jaxgrasp import models, paths
 from jaxgrasp.checkpoint import CheckpointStore, read_checkpoint, save_variables
 from jaxgrasp.data.synthetic import generate_dataset
 from jaxgrasp.training import loop
+from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint
 from jaxgrasp.training.config import TrainConfig
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -124,9 +125,15 @@ def test_unfreeze_after_trains_the_frozen_part_from_then_on(finetuned, pretraine
 def test_finetuning_logs_object_metrics_and_records_the_transfer_settings(finetuned):
     config, result = finetuned
     rows = [json.loads(line) for line in (result.log_dir / "metrics.jsonl").read_text().splitlines()]
-    for key in ("val_accuracy", "val_top5_accuracy", "val_object_accuracy", "val_object_top5_accuracy",
-                "val_scene_accuracy", "val_scene_top5_accuracy"):
-        assert 0.0 <= rows[-1][key] <= 1.0, key
+    # the logged numbers are those of the final checkpoint, scored again by a separate evaluation
+    again = evaluate_checkpoint(result.ckpt_dir, step="latest", split="val", say=_quiet, progress=False)
+    for key in ("val_loss", "val_accuracy", "val_top5_accuracy", "val_object_accuracy", "val_object_top5_accuracy",
+                "val_scene_accuracy", "val_scene_top5_accuracy", "val_objects", "val_images"):
+        assert rows[-1][key] == pytest.approx(result.metrics[key], rel=1e-6), key
+        assert rows[-1][key] == pytest.approx(again[key], rel=1e-5), key
+    # per object: the top-1 hits of the separate evaluation, object by object, give the logged accuracy
+    hits = [hit for image in again["per_image_objects_top1"] if image is not None for hit in image]
+    assert len(hits) == rows[-1]["val_objects"] and np.mean(hits) == pytest.approx(rows[-1]["val_object_accuracy"])
     assert rows[-1]["val_objects"] > rows[-1]["val_images"]  # several objects per scene (in the 200 px crop)
     stored = CheckpointStore(result.ckpt_dir, read_only=True).read_json("config")
     assert stored["freeze"] == ["stem", "fire[2-8]"] and stored["reinit"] == ["head"]
@@ -197,14 +204,32 @@ def test_finetune_defaults_and_network_from_the_init_checkpoint(pretrained):
         finetune.parse_config(["--init", str(pretrained) + "-missing"])
 
 
-def test_finetune_command_writes_checkpoint_curves_and_prediction_figure(command_run, capsys):
+def test_finetune_command_writes_checkpoint_curves_and_prediction_figure(command_run, pretrained):
     out, (result, metrics) = command_run
     assert result.ckpt_dir == out.absolute() / "multi.ckpt" and result.curves.is_file()
     assert (out / "multi.logs" / "predictions.png").stat().st_size > 10_000
     assert (out / "multi.logs" / "split.json").is_file()
-    assert 0.0 <= metrics["val_object_accuracy"] <= 1.0 and metrics["network"] == "squeezenet"
+    assert metrics["network"] == "squeezenet" and metrics["split"] == "val"
+    # what it reports is the final checkpoint's score: the training's own validation of that state
+    row = json.loads((out / "multi.logs" / "metrics.jsonl").read_text().splitlines()[-1])
+    written = json.loads((out / "multi.logs" / "final_metrics.json").read_text())
+    for key in ("val_loss", "val_accuracy", "val_object_accuracy", "val_scene_accuracy", "val_objects"):
+        assert metrics[key] == pytest.approx(row[key], rel=1e-5) and written[key] == metrics[key], key
     stored = CheckpointStore(result.ckpt_dir, read_only=True).read_json("config")
     assert stored["freeze"] == list(FINETUNE["freeze"]) and stored["reinit"] == ["head"]  # the default reinit
+    # its one epoch ran frozen (--unfreeze-after 1): the frozen leaves are the --init's bit for bit, fire9
+    # trained from the --init's values, the head re-initialised (not the --init's) and trained
+    init, final = _flat(read_checkpoint(pretrained).variables), _flat(read_checkpoint(result.ckpt_dir).variables)
+    assert set(final) == set(init)
+    for path, value in final.items():
+        module = path.split("/")[1]
+        if module in BACKBONE - {"fire9"}:
+            assert value.tobytes() == init[path].tobytes(), path
+        else:
+            assert not np.array_equal(value, init[path]), path
+    fresh = _flat(models.init_variables(models.build("squeezenet"), jax.random.key(TrainConfig.seed), (64, 64)))
+    for path in [p for p in final if p.split("/")[1] not in BACKBONE]:
+        assert not np.array_equal(final[path], fresh[path]), f"{path} did not train"
 
 
 def test_param_tree_notebook_runs_top_to_bottom(command_run, pretrained, monkeypatch):
