@@ -1,4 +1,6 @@
-"""Smoke runs of the benchmark scripts (--quick) in subprocesses: they finish and their JSON has every section."""
+"""Smoke runs of the benchmark scripts (--quick) in subprocesses: they finish, their JSON has every section, and
+its figures agree with each other (images/s = batch / median step, ratios = quotients of the medians) and with
+the tables they print."""
 
 import json
 import os
@@ -15,7 +17,7 @@ IMPLS = {"jax", "torch-nchw", "torch-channels_last"}
 ENV_KEYS = {"device", "cores", "allocator", "jax", "jaxlib", "flax", "torch", "torch_threads"}
 
 
-def run_quick(script: str, tmp_path) -> dict:
+def run_quick(script: str, tmp_path) -> tuple[dict, str]:
     pytest.importorskip("torch")
     out = tmp_path / f"{script}.json"
     env = dict(os.environ)
@@ -30,15 +32,35 @@ def run_quick(script: str, tmp_path) -> dict:
     assert f"wrote {out}" in proc.stdout
     for word in ("device", "cores", "allocator", "jax", "jaxlib", "flax", "torch"):
         assert word in proc.stdout
-    return json.loads(out.read_text())
+    return json.loads(out.read_text()), proc.stdout
+
+
+def _check_step_figures(row: dict) -> None:
+    """images/s of each implementation = batch / its median time; best torch = the fastest torch; the jax
+    ratio = the quotient of the two medians."""
+    st = row["stats"]
+    for impl, v in st.items():
+        assert row["images_per_s"][impl] == pytest.approx(row["batch"] * 1e3 / v["median_ms"], rel=1e-9), impl
+        assert v["min_ms"] <= v["q1_ms"] <= v["median_ms"] <= v["q3_ms"] <= v["max_ms"], impl
+    torch_impls = [k for k in st if k.startswith("torch")]
+    assert row["best_torch"] == min(torch_impls, key=lambda k: st[k]["median_ms"])
+    best = st[row["best_torch"]]["median_ms"]
+    assert row["ratio_jax_over_best_torch"] == pytest.approx(st["jax"]["median_ms"] / best)
+
+
+def _printed_row(stdout: str, *first_cells: str) -> list[str]:
+    """The cells of the one printed table row that starts with these cells."""
+    rows = [line.split() for line in stdout.splitlines() if line.split()[:len(first_cells)] == list(first_cells)]
+    assert len(rows) == 1, (first_cells, rows)
+    return rows[0]
 
 
 def test_inference_quick(tmp_path):
-    r = run_quick("inference", tmp_path)
+    r, stdout = run_quick("inference", tmp_path)
     assert r["benchmark"] == "inference" and r["quick"] is True
     assert ENV_KEYS <= set(r["environment"]) and r["environment"]["torch_threads"] == 1
     assert r["matmul"]["flops_per_s"] > 1e8
-    assert len(r["forward"]) == 2  # quick: one network, batch 1 and 2
+    assert [(row["network"], row["batch"]) for row in r["forward"]] == [("squeezenet", 1), ("squeezenet", 2)]
     for row in r["forward"]:
         # the forward with BatchNorms folded (as GraspDetector runs it), and split over the host devices
         impls = IMPLS | {"jax-folded"} | ({"jax-mesh"} if row["jax_mesh_devices"] > 1 else set())
@@ -46,10 +68,22 @@ def test_inference_quick(tmp_path):
         assert set(row["stats"]) == impls and all(STATS <= set(v) for v in row["stats"].values())
         assert set(row["images_per_s"]) == impls
         assert row["compile_s"] > 0 and row["flops_per_image"] > 1e6
-        assert row["ratio_jax_over_best_torch"] > 0 and row["ratio_jax_folded_over_best_torch"] > 0
-        assert 0 < row["jax_fraction_of_matmul"]
+        _check_step_figures(row)
+        best = row["stats"][row["best_torch"]]["median_ms"]
+        ratio = {impl: row[f"ratio_{impl.replace('-', '_')}_over_best_torch"] for impl in impls - IMPLS | {"jax"}}
+        for impl, value in ratio.items():
+            assert value == pytest.approx(row["stats"][impl]["median_ms"] / best), impl
+        jax_s = row["stats"]["jax"]["median_ms"] / 1e3
+        assert row["jax_fraction_of_matmul"] == pytest.approx(
+            row["flops_per_image"] * row["batch"] / jax_s / r["matmul"]["flops_per_s"])
         assert row["max_abs_diff_jax_torch"] < 1e-3  # the same weights in both libraries
         assert row["max_abs_diff_jax_folded_torch"] < 1e-3
+        for impl, v in row["stats"].items():  # the printed table: network, B, impl, median .. max, img/s, ratio
+            cells = _printed_row(stdout, row["network"], str(row["batch"]), impl)
+            assert cells[3:9] == [f"{v[k]:.2f}" for k in ("median_ms", "q1_ms", "q3_ms", "min_ms", "max_ms")] + [
+                f"{row['images_per_s'][impl]:.1f}"], (impl, cells)
+            if impl in ratio:
+                assert cells[9] == f"{ratio[impl]:.2f}", (impl, cells)
     dec = r["decode"]
     assert {"host (scipy)", "device float64", "device float32"} <= set(dec["per_image"])
     assert dec["device_float64_matches_host"] is True
@@ -59,7 +93,9 @@ def test_inference_quick(tmp_path):
         assert r["detect"]["rows"] and STATS <= set(r["detect"]["rows"][0])
     assert [(s["height"], s["width"]) for s in r["scaling"]] == [(32, 32), (64, 64)]
     (detector,) = r["detector"]  # the recipe's head (quick: on squeezenet), folded, against channels_last
-    assert detector["network"] == "recipe:squeezenet" and detector["ratio_jax_folded_over_torch_channels_last"] > 0
+    assert detector["network"] == "recipe:squeezenet"
+    assert detector["ratio_jax_folded_over_torch_channels_last"] == pytest.approx(
+        detector["stats"]["jax-folded"]["median_ms"] / detector["stats"]["torch-channels_last"]["median_ms"])
     m = r["malloc"]["configs"]
     assert set(m) == {"stock glibc", "env MALLOC_*", "mallopt in-process"}
     assert m["stock glibc"]["allocator"] == "glibc (defaults)"
@@ -69,7 +105,7 @@ def test_inference_quick(tmp_path):
 
 
 def test_train_throughput_quick(tmp_path):
-    r = run_quick("train_throughput", tmp_path)
+    r, stdout = run_quick("train_throughput", tmp_path)
     assert r["benchmark"] == "train_throughput" and ENV_KEYS <= set(r["environment"])
     (row,) = r["train_step"]
     # The script starts one XLA host device per core: 'jax' splits the batch of 2 over them (48 px: `fit`'s
@@ -78,11 +114,20 @@ def test_train_throughput_quick(tmp_path):
     cores = len(os.sched_getaffinity(0))
     several = {"jax-1-device", "jax-2-processes", "torch-ddp-2-processes"} if cores == 2 else set()
     assert row["jax_devices"] == min(2, cores) and row["network"] == "squeezenet"
+    assert (row["size"], row["batch"]) == (48, 2)
     assert IMPLS | several <= set(row["stats"]) and set(row["images_per_s"]) == set(row["stats"])
-    assert row["compile_s"] > 0 and all(v > 0 for v in row["images_per_s"].values())
-    assert row["best_jax"].startswith("jax") and row["ratio_best_jax_over_best_torch"] > 0
+    assert row["compile_s"] > 0
+    _check_step_figures(row)
+    ips = row["images_per_s"]
+    assert row["best_jax"] == max((k for k in ips if k.startswith("jax")), key=ips.get)
+    assert row["ratio_best_jax_over_best_torch"] == pytest.approx(
+        row["stats"][row["best_jax"]]["median_ms"] / row["stats"][row["best_torch"]]["median_ms"])
     assert [p["workers"] for p in r["pipeline"]] == [0, 1, 2]
-    assert all(p["images_per_s"] > 0 and p["bound"] in ("data", "compute") for p in r["pipeline"])
+    for p in r["pipeline"]:  # data-bound exactly when the loader delivers fewer images/s than the best JAX step
+        assert p["images_per_s"] > 0 and p["input_size"] == row["size"]
+        assert p["jax_step_images_per_s_best"] == ips["jax"]
+        assert p["bound"] == ("data" if p["images_per_s"] < ips["jax"] else "compute")
+        assert f"{p['input_size']}px/{p['workers']}w: {p['bound']}" in stdout
 
 
 def test_gpu_quick(tmp_path):
@@ -99,4 +144,9 @@ def test_gpu_quick(tmp_path):
         jax_impl = "jax" if row["what"] == "train" else "jax-folded"
         assert set(row["stats"]) == {jax_impl, "torch-nchw", "torch-channels_last"} and row["compile_s"] > 0
         assert all(STATS <= set(v) for v in row["stats"].values())
+        for impl, v in row["stats"].items():  # printed: what, B, impl, median, q1, q3, img/s = B / median
+            cells = _printed_row(proc.stdout, row["what"], str(row["batch"]), impl)
+            assert cells[3:7] == [f"{v['median_ms']:.2f}", f"{v['q1_ms']:.2f}", f"{v['q3_ms']:.2f}",
+                                  f"{row['batch'] / v['median_ms'] * 1e3:.1f}"], (impl, cells)
+            assert cells[-1] == str(v["repeats"])
     assert "wrote" in proc.stdout and "img/s" in proc.stdout
