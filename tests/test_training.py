@@ -60,7 +60,8 @@ def test_a_few_steps_lower_the_loss(full_run):
     assert full_run.curves.is_file() and full_run.curves.stat().st_size > 1000
     assert (full_run.log_dir / "split.json").is_file()
     assert list((full_run.log_dir / "tensorboard").iterdir())
-    assert 0.0 <= full_run.metrics["val_accuracy"] <= 1.0
+    assert {k: rows[-1][k] for k in full_run.metrics if k in rows[-1]} == {  # the run reports its last row
+        k: v for k, v in full_run.metrics.items() if k in rows[-1]} and "val_accuracy" in rows[-1]
 
 
 def test_checkpoints_record_the_input_spec(full_run):
@@ -285,7 +286,9 @@ def test_a_ggcnn_style_evaluate_command_writes_the_jacquard_output(full_run, syn
     metrics = evaluate_cmd.main(argv)
     text = capsys.readouterr().out
     assert metrics["samples"] == 8 and metrics["split"] == "val" and metrics["iou_threshold"] == 0.2
-    assert "val_top3_accuracy" in metrics and re.search(r"IOU Results: \d+/\d+ = [0-9.]+ \(top-3", text)
+    correct, total, rate = re.search(r"IOU Results: (\d+)/(\d+) = ([0-9.]+) \(top-3", text).groups()
+    assert int(total) == metrics["val_images"] and int(correct) / int(total) == pytest.approx(float(rate))
+    assert float(rate) == pytest.approx(metrics["val_top3_accuracy"], abs=1e-6)
     assert f"Jacquard output saved to {out}" in text and "--vis:" in text
     lines = out.read_text().splitlines()
     assert len(lines) >= 2 and len(lines) % 2 == 0  # a name line, then its best grasp
