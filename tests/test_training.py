@@ -60,7 +60,8 @@ def test_a_few_steps_lower_the_loss(full_run):
     assert full_run.curves.is_file() and full_run.curves.stat().st_size > 1000
     assert (full_run.log_dir / "split.json").is_file()
     assert list((full_run.log_dir / "tensorboard").iterdir())
-    assert 0.0 <= full_run.metrics["val_accuracy"] <= 1.0
+    assert {k: rows[-1][k] for k in full_run.metrics if k in rows[-1]} == {  # the run reports its last row
+        k: v for k, v in full_run.metrics.items() if k in rows[-1]} and "val_accuracy" in rows[-1]
 
 
 def test_checkpoints_record_the_input_spec(full_run):
@@ -206,17 +207,32 @@ def test_four_device_step_equals_single_device(synthetic_root):
     assert result["relative_update_gap"] < 1e-3
 
 
-def test_evaluate_command_scores_a_checkpoint_and_draws_it(full_run, tmp_path):
+def test_evaluate_command_scores_a_checkpoint_and_draws_it(full_run, tmp_path, capsys):
     from train import evaluate as evaluate_cmd
 
     out = tmp_path / "eval.json"
     metrics = evaluate_cmd.main(["--ckpt", str(full_run.ckpt_dir), "--step", "latest", "--figure",
                                  str(tmp_path / "eval.png"), "--figure-samples", "2", "--json", str(out)])
+    printed = capsys.readouterr().out
     val_names = json.loads((full_run.log_dir / "split.json").read_text())["splits"]["val"]
     assert metrics["samples"] == len(val_names) and metrics["split"] == "val"  # the run's own split, rebuilt
-    assert metrics["val_accuracy"] == pytest.approx(full_run.metrics["val_accuracy"])
+    # the same numbers as the run's own validation of that checkpoint (loss: a continuous check, not a 0 == 0)
+    rows = [json.loads(line) for line in (full_run.log_dir / "metrics.jsonl").read_text().splitlines()]
+    for key in ("val_accuracy", "val_top5_accuracy", "val_loss"):
+        assert metrics[key] == pytest.approx(rows[-1][key], rel=1e-5), key
+    assert metrics["val_accuracy"] == pytest.approx(np.mean(metrics["per_image_top1"]))
+    assert len(metrics["per_image_top1"]) == metrics["val_images"] == len(val_names)
+    stored = json.loads(out.read_text())  # what --json wrote and the summary line printed are those numbers
+    assert {k: stored[k] for k in ("val_accuracy", "val_loss", "network")} == {
+        k: metrics[k] for k in ("val_accuracy", "val_loss", "network")} and stored["network"] == "squeezenet"
+    assert (f"top-1 accuracy {metrics['val_accuracy']:.3f}, top-5 {metrics['val_top5_accuracy']:.3f}, "
+            f"loss {metrics['val_loss']:.4f}") in printed
     assert (tmp_path / "eval.png").stat().st_size > 10_000
-    assert json.loads(out.read_text())["network"] == "squeezenet"
+    # --step picks the checkpoint: the first epoch's step scores what the first epoch's validation did
+    first = evaluate_cmd.main(["--ckpt", str(full_run.ckpt_dir), "--step", "3", "--figure",
+                               str(tmp_path / "eval3.png"), "--figure-samples", "1"])
+    assert first["val_loss"] == pytest.approx(rows[0]["val_loss"], rel=1e-5)
+    assert first["val_loss"] != pytest.approx(metrics["val_loss"], rel=1e-3)
 
 
 def test_restoring_into_another_network_names_the_parameter(full_run):
@@ -270,7 +286,9 @@ def test_a_ggcnn_style_evaluate_command_writes_the_jacquard_output(full_run, syn
     metrics = evaluate_cmd.main(argv)
     text = capsys.readouterr().out
     assert metrics["samples"] == 8 and metrics["split"] == "val" and metrics["iou_threshold"] == 0.2
-    assert "val_top3_accuracy" in metrics and re.search(r"IOU Results: \d+/\d+ = [0-9.]+ \(top-3", text)
+    correct, total, rate = re.search(r"IOU Results: (\d+)/(\d+) = ([0-9.]+) \(top-3", text).groups()
+    assert int(total) == metrics["val_images"] and int(correct) / int(total) == pytest.approx(float(rate))
+    assert float(rate) == pytest.approx(metrics["val_top3_accuracy"], abs=1e-6)
     assert f"Jacquard output saved to {out}" in text and "--vis:" in text
     lines = out.read_text().splitlines()
     assert len(lines) >= 2 and len(lines) % 2 == 0  # a name line, then its best grasp
