@@ -23,7 +23,7 @@ def run_quick(script: str, tmp_path) -> tuple[dict, str]:
     # One torch thread: the smoke run must not depend on the machine being idle (2 OpenMP threads on a busy
     # 2-core machine stall for seconds).
     proc = subprocess.run([sys.executable, str(BENCH / f"{script}.py"), "--quick", "--threads", "1", "--out", str(out)],
-                          env=env, capture_output=True, text=True, timeout=300)
+                          env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert f"wrote {out}" in proc.stdout
     for word in ("device", "cores", "allocator", "jax", "jaxlib", "flax", "torch"):
@@ -131,6 +131,7 @@ def test_gpu_quick(tmp_path):
     pytest.importorskip("torch")
     out = tmp_path / "gpu.json"
     proc = subprocess.run(["bash", str(BENCH / "gpu.sh"), "--quick", "--threads", "1", "--out", str(out)],
+                          env={**os.environ, "PYTHON": sys.executable},  # this interpreter, venv or not
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(out.read_text())
