@@ -256,13 +256,17 @@ def check_budget(budget: Budget, quick: bool, paths: Paths, *, force: bool) -> N
     (unless --force, which redoes them)."""
     path = paths.results / "budget.json"
     recipe = {k: v for k, v in dataclasses.asdict(TrainConfig()).items() if k not in NOT_RECIPE}
+    recipe["split_kind"] = TrainConfig().split_by  # what the runs do (None means the data set's default)
     current = json.loads(json.dumps({"quick": quick, **dataclasses.asdict(budget), "recipe": recipe}))
     if path.exists() and not force:
         stored = json.loads(path.read_text())
+        # A TrainConfig field added since the runs were made is the same recipe while it has its default
+        # (a new flag's default keeps the old behaviour); a changed default is not.
+        stored["recipe"] = {**current["recipe"], **stored.get("recipe", {})}
         if stored != current:
             changed = sorted(k for k in current if stored.get(k) != current[k])
             changed += sorted(f"recipe.{k}" for k in current["recipe"]
-                              if stored.get("recipe", {}).get(k) != current["recipe"][k])
+                              if stored["recipe"].get(k) != current["recipe"][k])
             raise SystemExit(f"{path}: the runs in {paths.out} were made with another budget or recipe "
                              f"({', '.join(c for c in changed if c != 'recipe')} differ); pass --force to redo them, "
                              "or another --out")

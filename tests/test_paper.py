@@ -46,6 +46,9 @@ def test_check_budget_refuses_to_mix_budgets(tmp_path):
     (tmp_path / "results" / "budget.json").write_text(json.dumps(stored))
     with pytest.raises(SystemExit, match="recipe.lr"):
         paper.check_budget(other, True, paths, force=False)
+    del stored["recipe"]["lr"], stored["recipe"]["split_kind"]  # fields that the runs predate
+    (tmp_path / "results" / "budget.json").write_text(json.dumps(stored))
+    paper.check_budget(other, True, paths, force=False)  # at their defaults: the same recipe
 
 
 # ------------------------------------------------------------------------------------- configs, commands
