@@ -219,19 +219,19 @@ def _quick(out: pathlib.Path, cache: pathlib.Path) -> subprocess.CompletedProces
     return proc
 
 
-# Trained for real by the quick run: every kind of cell (the recipe's head, the other head, transfer from its own
-# single-object checkpoint, from scratch), all on the one network that has them, so that their compiled programs
-# are shared. The other networks' cells get made-up results on disk (`_run`), which the run reuses as it would
-# an interrupted report's: their networks are still built, counted (Table 1) and timed (Table 2's speed) for
-# real, and tests/test_training.py trains squeezenet through the same `fit`. (All 8 cells for real cost about
-# twice the compiles.)
-REAL_CELLS = tuple(c for c in paper.CELLS if c.network == paper.ASPP)
+# Trained for real by the quick run: the two stages of one network, the single-object cell and the multi-object
+# transfer from its checkpoint (the only dependency between cells). Every other cell gets a made-up result on
+# disk (`_run`), which the run reuses as it would an interrupted report's: their networks are still built,
+# counted (Table 1) and timed (Table 2's speed) for real. The other head and from-scratch cells differ only in
+# their configs (test_single_config_..., test_multi_configs_...), and tests/test_training.py and
+# tests/test_finetune.py train those through the same `fit`. (Each more cell for real costs its own compiles.)
+REAL_CELLS = (paper.CELL_BY_NAME[f"single-{paper.ASPP}"], paper.CELL_BY_NAME[f"multi-{paper.ASPP}"])
 
 
 @pytest.mark.slow
 def test_quick_report_end_to_end(tmp_path):
     out, cache = tmp_path / "report", tmp_path / "cache"
-    assert {(c.data, c.head, c.init) for c in REAL_CELLS} == {(c.data, c.head, c.init) for c in paper.CELLS}
+    assert REAL_CELLS[1].source == REAL_CELLS[0].name
     reused = [c for c in paper.CELLS if c not in REAL_CELLS]
     for cell in reused:
         run_dir = paper.Paths(out=out, work=out / "work", cache_dir=str(cache)).run_dir(cell.name, 0)
@@ -285,6 +285,8 @@ def test_quick_report_end_to_end(tmp_path):
     assert all(r["images_per_s"] > 0 for r in summary["speed"])
     # the trained cells' test scores are the report's numbers
     ends = next(c for c in summary["orderings"] if c["claim"].startswith("Transfer ends higher"))
-    scores = [trained[f"multi-{paper.ASPP}{s}"]["test"]["val_object_accuracy"] for s in ("", "-scratch")]
+    scratch = json.loads((out / "results" / "runs" / f"multi-{paper.ASPP}-scratch" / "seed0" / "result.json")
+                         .read_text())  # made up, reused
+    scores = [trained[f"multi-{paper.ASPP}"]["test"]["val_object_accuracy"], scratch["test"]["val_object_accuracy"]]
     assert [ends["a"], ends["b"]] == pytest.approx(scores)
     assert sorted(r["cell"] for r in summary["speed"]) == sorted(c.name for c in paper.CELLS if c.data == "single")
