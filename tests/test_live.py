@@ -95,8 +95,13 @@ def test_ctrl_c_stops_the_loop_cleanly(tmp_path):
 
     camera.read = read_then_interrupt
     detector = GraspDetector.from_export(tiny_export(), **ALL_PEAKS)
-    result = run(LiveConfig(camera="software", frames=0), detector, camera, show=False, out=tmp_path,
-                 log=lambda s: None)
+    # a terminal's handler, whatever an earlier test of this worker process left installed
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        result = run(LiveConfig(camera="software", frames=0), detector, camera, show=False, out=tmp_path,
+                     log=lambda s: None)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert result["stopped"] == "Ctrl-C" and result["frames"] == 2 and camera.device is None
     assert len((tmp_path / "grasps.jsonl").read_text().splitlines()) == 2
 
