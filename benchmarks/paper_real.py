@@ -131,8 +131,19 @@ def rows(results: dict[str, list[dict]]) -> list[dict]:
                     "place_ok": stat(t["val_top1_place_ok"] for t in test),
                     "best_val": stat(r["best_val_accuracy"] for r in runs),
                     "samples": runs[0]["samples"], "minutes": stat(r["seconds"] / 60 for r in runs),
-                    "images_per_s": stat(r["train_images_per_s"] for r in runs)})
+                    "images_per_s": stat(epoch_rate(r) for r in runs)})
     return out
+
+
+def epoch_rate(run: dict) -> float:
+    """Training images/s of the median epoch (validation excluded): a run paused or sharing the cores for a
+    while still reports what it does alone."""
+    import statistics
+
+    seconds = [row["epoch_seconds"] for row in run["curve"] if row.get("epoch_seconds")]
+    if not seconds:
+        return run["train_images_per_s"]
+    return run["samples"] / len(run["curve"]) / statistics.median(seconds)
 
 
 def orderings(table: list[dict]) -> list[dict]:
@@ -165,7 +176,7 @@ def section(results: dict[str, list[dict]], split: dict, env: dict, quick: bool)
               "place columns say why the top-1 grasps fail (evaluate's `top1_angle_ok`, `top1_place_ok`)."), "",
              *paper_report._table(["network", "seeds", "test top-1 %", f"test top-{k} %", "angle right %",
                                    "place right %", "val top-1 % (chosen ckpt)", "samples", "min/run",
-                                   "train images/s"], body), ""]
+                                   "train images/s (median epoch)"], body), ""]
     if missing:
         lines += [f"Not run yet: {', '.join(missing)} (`python -m benchmarks.paper_real` makes them).", ""]
     items = orderings(table)

@@ -46,7 +46,9 @@ def _record(network, seed, top1, angle=0.95, place=0.9):
     test = {"val_accuracy": top1, "val_top5_accuracy": top1 + 0.05, "val_top1_angle_ok": angle,
             "val_top1_place_ok": place}
     return {"network": network, "seed": seed, "samples": 18880, "best_step": 10, "best_val_accuracy": top1 + 0.01,
-            "seconds": 1800.0, "train_images_per_s": 10.0, "top_k": 5, "curve": [], "test": test}
+            "seconds": 1800.0, "train_images_per_s": 1.0, "top_k": 5, "test": test,
+            "curve": [{"epoch": 1, "epoch_seconds": 200.0}, {"epoch": 2, "epoch_seconds": 5000.0},  # paused
+                      {"epoch": 3, "epoch_seconds": 180.0}, {"epoch": 4, "epoch_seconds": 190.0}]}
 
 
 def test_report_from_made_up_results_says_which_orderings_hold(tmp_path):
@@ -58,7 +60,9 @@ def test_report_from_made_up_results_says_which_orderings_hold(tmp_path):
     split = {"splits": {"train": ["a"] * 7, "val": ["b"] * 2, "test": ["c"]}}
     env = {"cpu_model": "test CPU", "cores": 2}
     text = paper_real.section(results, split, env, quick=False)
-    assert "| cbam-aspp-squeezenet | 0, 1 | 82.0 ± 2.8 | 87.0 ± 2.8 | 95.0 ± 0.0 | 90.0 ± 0.0 |" in text
+    # images/s of the median epoch: 18,880 / 4 epochs / 195 s, not the paused run's wall rate
+    assert ("| cbam-aspp-squeezenet | 0, 1 | 82.0 ± 2.8 | 87.0 ± 2.8 | 95.0 ± 0.0 | 90.0 ± 0.0 | 83.0 ± 2.8 | "
+            "18,880 | 30.0 | 24.2 |") in text
     assert "Not run yet: cbam-squeezenet seed 0, cbam-squeezenet seed 1" in text
     (claim,) = paper_real.orderings(paper_real.rows(results))  # only the pair that both ran
     assert claim["held"] == "held" and claim["diff"] == pytest.approx(0.11)
