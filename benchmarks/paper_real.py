@@ -136,14 +136,12 @@ def rows(results: dict[str, list[dict]]) -> list[dict]:
 
 
 def epoch_rate(run: dict) -> float:
-    """Training images/s of the median epoch (validation excluded): a run paused or sharing the cores for a
-    while still reports what it does alone."""
-    import statistics
-
+    """Training images/s of the fastest epoch (as timeit takes the fastest repeat): a run that was paused or
+    shared the cores for most of its epochs still reports what it does alone."""
     seconds = [row["epoch_seconds"] for row in run["curve"] if row.get("epoch_seconds")]
     if not seconds:
         return run["train_images_per_s"]
-    return run["samples"] / len(run["curve"]) / statistics.median(seconds)
+    return run["samples"] / len(run["curve"]) / min(seconds)
 
 
 def orderings(table: list[dict]) -> list[dict]:
@@ -173,10 +171,12 @@ def section(results: dict[str, list[dict]], split: dict, env: dict, quick: bool)
               f"(seed {SPLIT_SEED}): train {counts['train']}, val {counts['val']}, test {counts['test']} crops, "
               "no photograph in two parts. Every run is `train.pretrain --recipe cornell-crops` with the network "
               "and seed changed; the checkpoint is chosen on val, test is read once (centre crop). The angle and "
-              "place columns say why the top-1 grasps fail (evaluate's `top1_angle_ok`, `top1_place_ok`)."), "",
+              "place columns say why the top-1 grasps fail (evaluate's `top1_angle_ok`, `top1_place_ok`). "
+              "min/run is the wall time, with any time the run was paused or shared the cores; images/s is "
+              "its fastest epoch's."), "",
              *paper_report._table(["network", "seeds", "test top-1 %", f"test top-{k} %", "angle right %",
                                    "place right %", "val top-1 % (chosen ckpt)", "samples", "min/run",
-                                   "train images/s (median epoch)"], body), ""]
+                                   "train images/s (fastest epoch)"], body), ""]
     if missing:
         lines += [f"Not run yet: {', '.join(missing)} (`python -m benchmarks.paper_real` makes them).", ""]
     items = orderings(table)

@@ -60,9 +60,9 @@ def test_report_from_made_up_results_says_which_orderings_hold(tmp_path):
     split = {"splits": {"train": ["a"] * 7, "val": ["b"] * 2, "test": ["c"]}}
     env = {"cpu_model": "test CPU", "cores": 2}
     text = paper_real.section(results, split, env, quick=False)
-    # images/s of the median epoch: 18,880 / 4 epochs / 195 s, not the paused run's wall rate
+    # images/s of the fastest epoch: 18,880 / 4 epochs / 180 s, not the paused run's wall rate
     assert ("| cbam-aspp-squeezenet | 0, 1 | 82.0 ± 2.8 | 87.0 ± 2.8 | 95.0 ± 0.0 | 90.0 ± 0.0 | 83.0 ± 2.8 | "
-            "18,880 | 30.0 | 24.2 |") in text
+            "18,880 | 30.0 | 26.2 |") in text
     assert "Not run yet: cbam-squeezenet seed 0, cbam-squeezenet seed 1" in text
     (claim,) = paper_real.orderings(paper_real.rows(results))  # only the pair that both ran
     assert claim["held"] == "held" and claim["diff"] == pytest.approx(0.11)
