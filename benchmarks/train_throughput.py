@@ -11,7 +11,7 @@ Measures images per second of
   8 and 32 at 128, 224 and 300 px, interleaved after warm-up, plus the compile time and each row's peak memory.
   Each (size, batch) row runs in a child process of its own. Like the training entry points, the script starts
   XLA with one host device per core (`jaxgrasp.runtime.configure_cpu`): 'jax' is the mesh `fit` chooses
-  (`mesh_devices_for`), 'jax-1-device' / 'jax-2-devices' the other layout. Then the same step in one process
+  (`devices_for_batch`), 'jax-1-device' / 'jax-2-devices' the other layout. Then the same step in one process
   per core (`train.launch`, each pinned to its core): 'jax-N-processes' (jax.distributed, gloo) and
   'torch-ddp-N-processes' (DistributedDataParallel, gloo, channels_last);
 - the grain pipeline (`jaxgrasp.data.pipeline.make_loader` over the default synthetic data set, training
@@ -69,12 +69,12 @@ def train_timers(network: str | None, batch: int, size: int) -> tuple[dict, floa
     from _train import jax_step, recipe_model, synthetic_batch, torch_net, torch_step
 
     from jaxgrasp import models
-    from jaxgrasp.training.state import make_mesh, mesh_devices_for
+    from jaxgrasp.training.state import devices_for_batch, make_mesh
 
     model, loss, grasp_weight = recipe_model(network)
     variables = models.random_variables(model, 0)
     data = synthetic_batch(batch, size)
-    n_dev = mesh_devices_for(batch, size, len(jax.devices()))
+    n_dev = devices_for_batch(batch, len(jax.devices()))
     meshes = [("jax", n_dev)] + [(f"jax-{n}-device{'s' if n > 1 else ''}", n) for n in (1, 2)
                                   if n != n_dev and n <= len(jax.devices()) and batch % n == 0]
     jax_fns, compile_s = {}, None

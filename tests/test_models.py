@@ -120,7 +120,7 @@ def test_describe_records_resolved_defaults():
 
 
 def test_head_features_widens_conv10_and_the_aspp_on_it():
-    model = models.build("cbam-aspp-squeezenet", head="classification", head_features=32)
+    model = models.build("cbam-squeezenet", head="classification", head_features=32)
     assert models.describe(model)["options"]["aspp_channels"] == 32
     params = models.abstract_variables(model)["params"]
     assert params["conv10"]["kernel"].shape == (1, 1, 256, 32)
@@ -319,3 +319,35 @@ def test_folded_batchnorm_gives_the_same_maps_without_batchnorms(name, options):
         folded_model.apply(folded, x, train=True)
     with pytest.raises(ValueError, match="already folded"):
         fold_batchnorm(folded_model, folded)
+
+
+def test_max_pool_is_torchs_floor_mode_and_trains_as_reduce_window_max_does(monkeypatch):
+    """`max_pool_2x2` (a max over a reshape, for speed) gives the maps of flax's reduce_window pooling, drops
+    an odd last row and column as torch's floor mode does, and a CBAM network's parameter gradients
+    are those of the reduce_window pooling."""
+    x = jax.random.normal(jax.random.key(0), (2, 7, 9, 3))
+    expected = np.asarray(x)[:, :6, :8].reshape(2, 3, 2, 4, 2, 3).max(axis=(2, 4))
+    np.testing.assert_array_equal(np.asarray(layers.max_pool_2x2(x)), expected)
+
+    from jaxgrasp.models import squeezenet
+
+    model = models.build("cbam-squeezenet", head="classification", head_features=32)
+    variables = models.random_variables(model, 0)
+    images = jax.random.normal(jax.random.key(1), (2, 48, 48, 1))
+
+    def grads():
+        def loss(params):
+            out, _ = model.apply({**variables, "params": params}, images, train=True, mutable=["batch_stats"])
+            return sum(jnp.sum(jnp.sin(v)) for v in out.values())
+        return jax.jit(jax.grad(loss))(variables["params"])
+
+    ours = grads()
+    monkeypatch.setattr(squeezenet, "max_pool_2x2",
+                        lambda h: nn.max_pool(h, (2, 2), strides=(2, 2), padding="VALID"))
+    reference = grads()
+    flat_ours = jax.tree_util.tree_leaves_with_path(ours)
+    flat_ref = jax.tree_util.tree_leaves(reference)
+    assert len(flat_ours) == len(flat_ref)
+    for (path, a), b in zip(flat_ours, flat_ref):
+        scale = float(jnp.max(jnp.abs(b))) + 1e-6
+        assert float(jnp.max(jnp.abs(a - b))) <= 1e-4 * scale, jax.tree_util.keystr(path)

@@ -52,13 +52,3 @@ def test_the_mesh_takes_the_most_devices_that_split_the_batch():
     assert devices_for_batch(5, 2) == 1
     assert devices_for_batch(8, 16) == 8
     assert devices_for_batch(6, 1) == 1
-
-
-def test_host_devices_split_the_batch_only_for_small_inputs():
-    """`fit`'s layout rule (`mesh_devices_for`): host devices split up to 181 px (measured faster at 128 px,
-    slower at 300 px); accelerators always split."""
-    from jaxgrasp.training.state import mesh_devices_for
-
-    assert mesh_devices_for(8, 128, 2) == 2 and mesh_devices_for(4, 64, 3) == 2
-    assert mesh_devices_for(8, 224, 2) == mesh_devices_for(8, 300, 2) == mesh_devices_for(32, 300, 2) == 1
-    assert mesh_devices_for(8, 300, 2, platform="gpu") == 2

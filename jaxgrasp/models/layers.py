@@ -92,8 +92,16 @@ class Fire(nn.Module):
 
 
 def max_pool_2x2(x: jax.Array) -> jax.Array:
-    """torch ``MaxPool2d(2, 2)``: floor mode, an odd last row/column is dropped."""
-    return nn.max_pool(x, (2, 2), strides=(2, 2), padding="VALID")
+    """torch ``MaxPool2d(2, 2)``: floor mode, an odd last row/column is dropped.
+
+    A max over a reshape, not ``nn.max_pool``: XLA's CPU backend differentiates a reduce_window max through
+    four index arrays per pooling, a fifth of the recipe's train step (``benchmarks/README.md``). The
+    maps are the same; the gradient differs only where a window holds tied maxima, which it shares among
+    them (torch gives it to the first). Every pooling here follows a ReLU, whose gradient is zero at the
+    only values that tie in practice (zeros), so the parameters' gradients are the same."""
+    n, h, w, c = x.shape
+    x = x[:, : h - h % 2, : w - w % 2]
+    return x.reshape(n, h // 2, 2, w // 2, 2, c).max(axis=(2, 4))
 
 
 class ChannelAttention(nn.Module):

@@ -90,7 +90,7 @@ def fit(config: TrainConfig, *, say=print, init: Checkpoint | None = None) -> Ru
     # -- setup: data, devices, network, transfer, optimiser, checkpoints, logs
     reader, split = dataset_and_split(config, say=say)
     train_idx, val_idx = split.indices(reader, "train"), split.indices(reader, "val")
-    mesh = make_mesh(config.num_devices, batch_size=config.batch_size, input_size=config.input_size)
+    mesh = make_mesh(config.num_devices, batch_size=config.batch_size)
     if config.batch_size % mesh.devices.size:
         raise ValueError(f"--batch-size {config.batch_size} does not split over {mesh.devices.size} devices")
     resuming = _resuming(config)

@@ -52,10 +52,9 @@ def create_state(variables: dict, tx: optax.GradientTransformation, seed: int) -
     )
 
 
-def make_mesh(num_devices: int | None = None, batch_size: int | None = None, input_size: int | None = None) -> Mesh:
+def make_mesh(num_devices: int | None = None, batch_size: int | None = None) -> Mesh:
     """A 1-D mesh over the first `num_devices` local devices, axis name `data`. By default all of them, or
-    with `batch_size` the most that split it evenly (`devices_for_batch`), and with `input_size` too as many
-    as `mesh_devices_for` finds worth it. In a run of several processes:
+    with `batch_size` the most that split it evenly (`devices_for_batch`). In a run of several processes:
     all devices of all processes (in process order), which `batch_size` must be a multiple of."""
     devices = jax.devices()
     if jax.process_count() > 1:  # every process's devices, or some process would have no rows to feed
@@ -64,8 +63,7 @@ def make_mesh(num_devices: int | None = None, batch_size: int | None = None, inp
                              f"--num-devices {num_devices} and --batch-size {batch_size} must fit that")
         return Mesh(np.asarray(devices), (DATA_AXIS,))
     if num_devices is None and batch_size is not None:
-        num_devices = (devices_for_batch(batch_size, len(devices)) if input_size is None
-                       else mesh_devices_for(batch_size, input_size, len(devices), devices[0].platform))
+        num_devices = devices_for_batch(batch_size, len(devices))
     if num_devices is not None:
         if num_devices > len(devices):
             raise ValueError(f"asked for {num_devices} devices, {len(devices)} available: {devices}")
@@ -75,28 +73,10 @@ def make_mesh(num_devices: int | None = None, batch_size: int | None = None, inp
 
 def devices_for_batch(batch_size: int, available: int) -> int:
     """The most devices, at most `available`, that split `batch_size` evenly (the mesh when --num-devices
-    is not given; e.g. batch 4 on 3 host devices uses 2)."""
+    is not given; e.g. batch 4 on 3 host devices uses 2). Host devices too, at every input size: on the
+    2-core machine two host devices trained the recipe's network 1.32x (128 px), 1.36x (224 px) and 1.33x
+    (300 px) faster than one (batch 8, benchmarks/README.md, "Layout")."""
     return max(n for n in range(1, max(1, available) + 1) if batch_size % n == 0)
-
-
-# The largest input (pixels per image) at which `fit` splits a batch over XLA *host* devices. Measured
-# (benchmarks/README.md, cbam-aspp-squeezenet train step, 2 cores): 2 host devices were 1.09x faster than one
-# at 128 px (16k px) batch 8 and 1.03x at batch 32, and 1.4x *slower* at 300 px (90k px) batch 8, whatever
-# the batch: the cost of the split grows with the image (each BatchNorm's statistics cross devices, and the
-# two devices' threads contend for the cores that one device's convolutions already use), its gain does not.
-# The threshold sits between the two measured sizes (about 181 px); `benchmarks/train_throughput.py` times
-# 'jax' (this rule's choice) beside 'jax-1-device' and 'jax-2-devices' at 128, 224 and 300 px to check it.
-# GPUs and other accelerators always split.
-HOST_SPLIT_PIXELS = 2**15
-
-
-def mesh_devices_for(batch_size: int, input_size: int, available: int, platform: str = "cpu") -> int:
-    """Devices `fit` splits a batch over when --num-devices is not given: the most that split `batch_size`
-    evenly (`devices_for_batch`); on host devices only for inputs of at most `HOST_SPLIT_PIXELS` pixels
-    (else one device, faster there)."""
-    if platform == "cpu" and input_size**2 > HOST_SPLIT_PIXELS:
-        return 1
-    return devices_for_batch(batch_size, available)
 
 
 def replicated(mesh: Mesh) -> NamedSharding:
