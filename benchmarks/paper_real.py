@@ -27,7 +27,7 @@ import sys
 import time
 
 from benchmarks import paper_report
-from benchmarks.paper import NETWORKS, environment, relative, setup_jax
+from benchmarks.paper import NETWORKS, _quiet, _test_metrics, environment, relative, setup_jax
 
 FRACTIONS = (0.7, 0.15, 0.15)
 SPLIT_SEED = 0
@@ -91,13 +91,11 @@ def ensure_run(network: str, seed: int, out: pathlib.Path, work: pathlib.Path, d
         + "\n")
     say(f"{network} seed {seed}: training ({config.epochs * config.batches_per_epoch * config.batch_size} "
         f"samples) ...")
-    from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint
     from jaxgrasp.training.loop import fit
 
-    result = fit(config, say=lambda *_a, **_k: None)
+    result = fit(config, say=_quiet)
     rows = [json.loads(line) for line in (result.log_dir / "metrics.jsonl").read_text().splitlines()]
-    test = evaluate_checkpoint(result.ckpt_dir, step="best", split="test", split_file=config.split_file,
-                               say=lambda *_a, **_k: None)
+    test = _test_metrics(result.ckpt_dir, config.split_file)
     record = {"network": network, "seed": seed, "samples": config.epochs * config.batches_per_epoch * config.batch_size,
               "best_step": result.best_step, "best_val_accuracy": result.best_accuracy, "seconds": result.seconds,
               "train_images_per_s": result.train_images_per_s, "top_k": config.top_k,

@@ -122,8 +122,8 @@ class CheckpointStore:
         """Wait for the saves in flight, then write their manifests."""
         with self._reporting_full_disk(self._unrecorded[-1] if self._unrecorded else None):
             self._manager.wait_until_finished()
-            for step in self._unrecorded:
-                if (self.directory / str(step)).is_dir():
+            for step in self._unrecorded:  # one writer: process 0, after orbax has committed the step
+                if jax.process_index() == 0 and (self.directory / str(step)).is_dir():
                     write_manifest(self.directory / str(step))
         self._unrecorded = []
 

@@ -42,8 +42,8 @@ def _file_digest(path: pathlib.Path) -> str:
 
 def write_manifest(step_dir: pathlib.Path) -> None:
     """Record the size and sha256 of every file of a finished step (written atomically, last)."""
-    # Every process of a multi-process run writes it (the same content): its own temporary name, and none
-    # of the manifest's files (another process's temporary one comes and goes) are listed.
+    # Process 0 writes it (`CheckpointStore.wait`); the pid in the temporary name and the unlisted manifest
+    # files keep two writers (a second store on the same folder) from racing on one name.
     files = {str(f.relative_to(step_dir)): [f.stat().st_size, _file_digest(f)]
              for f in sorted(step_dir.rglob("*")) if f.is_file() and not f.name.startswith(MANIFEST)}
     tmp = step_dir / f"{MANIFEST}.{os.getpid()}.tmp"
