@@ -423,6 +423,8 @@ def main(argv=None) -> dict:
                         help="torch threads (default: the cores; XLA always uses one per core)")
     parser.add_argument("--skip-malloc", action="store_true", help="skip the malloc comparison (child processes)")
     parser.add_argument("--malloc-only", action="store_true", help="run only the malloc comparison")
+    parser.add_argument("--detector-only", action="store_true",
+                        help="run only the detector's batch-1 latency (the recipe's network, folded, 224 and 300 px)")
     parser.add_argument("--malloc-child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--child-network", default=SCALING_NETWORK, help=argparse.SUPPRESS)
     parser.add_argument("--child-size", type=int, default=300, help=argparse.SUPPRESS)
@@ -458,50 +460,51 @@ def main(argv=None) -> dict:
 
     if not args.malloc_only:
         bench = Bench()
-        peak = matmul_flops(s.matmul_n)
-        result["matmul"] = peak
-        print(f"\nfloat32 matmul {s.matmul_n}^2: {peak['flops_per_s'] / 1e9:.1f} GFLOP/s (best of 5)")
-        lap("matmul")
+        if not args.detector_only:
+            peak = matmul_flops(s.matmul_n)
+            result["matmul"] = peak
+            print(f"\nfloat32 matmul {s.matmul_n}^2: {peak['flops_per_s'] / 1e9:.1f} GFLOP/s (best of 5)")
+            lap("matmul")
 
-        print(f"\n== forward, {s.size}x{s.size} depth, random weights ==")
-        result["forward"] = forward_section(bench, s, peak["flops_per_s"])
-        print_forward(result["forward"])
-        print("max |jax - torch| (unfolded, folded) per network/batch: "
-              + ", ".join(f"{r['network']}/{r['batch']}: {r['max_abs_diff_jax_torch']:.1e}, "
-                          f"{r['max_abs_diff_jax_folded_torch']:.1e}" for r in result["forward"]))
-        lap("forward")
+            print(f"\n== forward, {s.size}x{s.size} depth, random weights ==")
+            result["forward"] = forward_section(bench, s, peak["flops_per_s"])
+            print_forward(result["forward"])
+            print("max |jax - torch| (unfolded, folded) per network/batch: "
+                  + ", ".join(f"{r['network']}/{r['batch']}: {r['max_abs_diff_jax_torch']:.1e}, "
+                              f"{r['max_abs_diff_jax_folded_torch']:.1e}" for r in result["forward"]))
+            lap("forward")
 
-        print(f"\n== grasp decoding, per image ({s.decode_batch} maps of {s.size}x{s.size}, top {s.top_k}, "
-              f"min_distance {s.min_distance}) ==")
-        result["decode"] = dec = decode_section(bench, s)
-        print(table([{"impl": k, **v} for k, v in dec["per_image"].items()],
-                    [("decoder", "impl", ""), ("median ms/img", "median_ms", ".3f"), ("q1", "q1_ms", ".3f"),
-                     ("q3", "q3_ms", ".3f"), ("min", "min_ms", ".3f"), ("max", "max_ms", ".3f")]))
-        print(f"device float64 grasps == host grasps: {dec['device_float64_matches_host']}; speed-up "
-              f"{dec['speedup_device_float64']:.1f}x (float64), {dec['speedup_device_float32']:.1f}x (float32)")
-        lap("decode")
+            print(f"\n== grasp decoding, per image ({s.decode_batch} maps of {s.size}x{s.size}, top {s.top_k}, "
+                  f"min_distance {s.min_distance}) ==")
+            result["decode"] = dec = decode_section(bench, s)
+            print(table([{"impl": k, **v} for k, v in dec["per_image"].items()],
+                        [("decoder", "impl", ""), ("median ms/img", "median_ms", ".3f"), ("q1", "q1_ms", ".3f"),
+                         ("q3", "q3_ms", ".3f"), ("min", "min_ms", ".3f"), ("max", "max_ms", ".3f")]))
+            print(f"device float64 grasps == host grasps: {dec['device_float64_matches_host']}; speed-up "
+                  f"{dec['speedup_device_float64']:.1f}x (float64), {dec['speedup_device_float32']:.1f}x (float32)")
+            lap("decode")
 
-        print(f"\n== GraspDetector.detect on a {s.frame[1]}x{s.frame[0]} frame ==")
-        result["detect"] = det = detect_section(bench, s)
-        if "skipped" in det:
-            print(det["skipped"])
-        else:
-            if det["rows"]:
-                print(table(det["rows"], [("input", "input_size", "d"), ("crop", "crop_size", "d"),
-                                          ("median ms", "median_ms", ".2f"), ("q1", "q1_ms", ".2f"),
-                                          ("q3", "q3_ms", ".2f"), ("min", "min_ms", ".2f")]))
-            if "error" in det:
-                print(f"detect failed: {det['error']}")
-        lap("detect")
+            print(f"\n== GraspDetector.detect on a {s.frame[1]}x{s.frame[0]} frame ==")
+            result["detect"] = det = detect_section(bench, s)
+            if "skipped" in det:
+                print(det["skipped"])
+            else:
+                if det["rows"]:
+                    print(table(det["rows"], [("input", "input_size", "d"), ("crop", "crop_size", "d"),
+                                              ("median ms", "median_ms", ".2f"), ("q1", "q1_ms", ".2f"),
+                                              ("q3", "q3_ms", ".2f"), ("min", "min_ms", ".2f")]))
+                if "error" in det:
+                    print(f"detect failed: {det['error']}")
+            lap("detect")
 
-        print(f"\n== latency against input size, {s.scaling_network}, batch 1 ==")
-        result["scaling"] = sc = scaling_section(bench, s)
-        print(table([{"size": f"{r['height']}x{r['width']}", "mpx": r["megapixels"], "impl": k, **v,
-                      "ms_mpx": r["ms_per_megapixel"][k]} for r in sc for k, v in r["stats"].items()],
-                    [("size", "size", ""), ("Mpx", "mpx", ".3f"), ("impl", "impl", ""),
-                     ("median ms", "median_ms", ".2f"),
-                     ("q1", "q1_ms", ".2f"), ("q3", "q3_ms", ".2f"), ("ms/Mpx", "ms_mpx", ".1f")]))
-        lap("scaling")
+            print(f"\n== latency against input size, {s.scaling_network}, batch 1 ==")
+            result["scaling"] = sc = scaling_section(bench, s)
+            print(table([{"size": f"{r['height']}x{r['width']}", "mpx": r["megapixels"], "impl": k, **v,
+                          "ms_mpx": r["ms_per_megapixel"][k]} for r in sc for k, v in r["stats"].items()],
+                        [("size", "size", ""), ("Mpx", "mpx", ".3f"), ("impl", "impl", ""),
+                         ("median ms", "median_ms", ".2f"),
+                         ("q1", "q1_ms", ".2f"), ("q3", "q3_ms", ".2f"), ("ms/Mpx", "ms_mpx", ".1f")]))
+            lap("scaling")
 
         print(f"\n== the detector ({s.detector_network}: TrainConfig's network, BatchNorms folded), batch 1 ==")
         result["detector"] = dr = scaling_section(bench, s, s.detector_network, [(z, z) for z in s.detector_sizes])
@@ -514,7 +517,7 @@ def main(argv=None) -> dict:
                     [("size", "size", "d"), ("impl", "impl", ""), ("median ms", "median_ms", ".2f"),
                      ("q1", "q1_ms", ".2f"), ("q3", "q3_ms", ".2f"), ("folded/torch channels_last", "ratio", ".2f")]))
         lap("detector")
-    if not args.skip_malloc:
+    if not (args.skip_malloc or args.detector_only):
         print(f"\n== glibc malloc tuning ({s.scaling_network}, {s.malloc_size}x{s.malloc_size}, batch 1, "
               f"child processes, median of {s.malloc_rounds} round(s)) ==")
         result["malloc"] = m = malloc_section(s, args.threads)
@@ -525,7 +528,8 @@ def main(argv=None) -> dict:
         lap("malloc")
     result["seconds"] = time.perf_counter() - start
     result["section_seconds"] = sections
-    out = args.out or RESULTS / ("inference-quick.json" if args.quick else "inference.json")
+    name = "inference" + ("-detector" if args.detector_only else "") + ("-quick" if args.quick else "")
+    out = args.out or RESULTS / f"{name}.json"
     print(f"\nwrote {write_json(result, out)} ({result['seconds']:.0f} s)")
     return result
 
