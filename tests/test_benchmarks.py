@@ -147,3 +147,19 @@ def test_gpu_quick(tmp_path):
                                   f"{row['batch'] / v['median_ms'] * 1e3:.1f}"], (impl, cells)
             assert cells[-1] == str(v["repeats"])
     assert "wrote" in proc.stdout and "img/s" in proc.stdout
+
+
+def test_pooling_quick(tmp_path):
+    """benchmarks/pooling.py: both poolings timed, the printed speed-up is the quotient of the medians."""
+    out = tmp_path / "pooling.json"
+    proc = subprocess.run([sys.executable, str(BENCH / "pooling.py"), "--quick", "--out", str(out)],
+                          env=dict(os.environ), capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["benchmark"] == "pooling" and ENV_KEYS - {"torch_threads"} <= set(r["environment"])
+    (row,) = r["rows"]
+    names = ["reshape (the network's)", "nn.max_pool"]
+    assert row["devices"] == 1 and list(row["stats"]) == names
+    ours, theirs = (row["stats"][n]["median_ms"] for n in names)
+    assert row["speedup"] == pytest.approx(theirs / ours)
+    assert f"nn.max_pool / reshape: {theirs / ours:.2f}x" in proc.stdout
