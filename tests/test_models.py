@@ -120,7 +120,7 @@ def test_describe_records_resolved_defaults():
 
 
 def test_head_features_widens_conv10_and_the_aspp_on_it():
-    model = models.build("cbam-squeezenet", head="classification", head_features=32)
+    model = models.build("cbam-aspp-squeezenet", head="classification", head_features=32)
     assert models.describe(model)["options"]["aspp_channels"] == 32
     params = models.abstract_variables(model)["params"]
     assert params["conv10"]["kernel"].shape == (1, 1, 256, 32)
