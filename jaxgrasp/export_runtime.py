@@ -158,9 +158,16 @@ def _embedded_sidecar(path: pathlib.Path) -> dict | None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             torch.jit.load(os.fspath(path), map_location="cpu", _extra_files=extra)
-        return json.loads(extra[TORCHSCRIPT_EXTRA]) if extra[TORCHSCRIPT_EXTRA] else None
-    except Exception:  # not a TorchScript archive
+    except Exception:  # not a TorchScript archive (or no torch to read one)
         return None
+    text = extra[TORCHSCRIPT_EXTRA]
+    if not text:
+        return None
+    try:
+        return json.loads(text)
+    except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError
+        raise ExportError(f"{path}: the sidecar embedded in this TorchScript file ({TORCHSCRIPT_EXTRA}) is not "
+                          f"readable JSON ({exc}); write the export again with python -m train.export") from exc
 
 
 def load_export(path: str | os.PathLike) -> ExportedModel:

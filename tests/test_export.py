@@ -155,6 +155,18 @@ def test_a_bad_sidecar_is_one_clear_error_naming_the_file(torch_export, tmp_path
             load(weights)
 
 
+def test_a_corrupt_sidecar_inside_a_torchscript_file_is_named_not_called_missing(tmp_path):
+    """A TorchScript export whose embedded sidecar is not JSON: one ExportError naming the file and the
+    embedded copy (it used to read as 'no sidecar')."""
+    torch = pytest.importorskip("torch")
+    path = tmp_path / "bad.pt"
+    torch.jit.save(torch.jit.script(torch.nn.Identity()), str(path),
+                   _extra_files={export_runtime.TORCHSCRIPT_EXTRA: b"{not json"})
+    with pytest.raises(export_runtime.ExportError, match=re.escape(f"{path}: the sidecar embedded in this "
+                                                                   "TorchScript file") + ".* is not readable JSON"):
+        export_runtime.read_sidecar(path)
+
+
 def test_input_spec_defaults_are_the_training_defaults():
     """frames takes its fallback defaults from InputSpec, not from the training config it must not import."""
     import dataclasses
