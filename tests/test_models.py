@@ -328,6 +328,8 @@ def test_max_pool_is_torchs_floor_mode_and_trains_as_reduce_window_max_does(monk
     x = jax.random.normal(jax.random.key(0), (2, 7, 9, 3))
     expected = np.asarray(x)[:, :6, :8].reshape(2, 3, 2, 4, 2, 3).max(axis=(2, 4))
     np.testing.assert_array_equal(np.asarray(layers.max_pool_2x2(x)), expected)
+    np.testing.assert_array_equal(np.asarray(layers.max_pool_2x2(x)),
+                                  np.asarray(nn.max_pool(x, (2, 2), strides=(2, 2), padding="VALID")))
 
     from jaxgrasp.models import squeezenet
 
