@@ -321,6 +321,41 @@ def test_folded_batchnorm_gives_the_same_maps_without_batchnorms(name, options):
         fold_batchnorm(folded_model, folded)
 
 
+@pytest.mark.parametrize("shape, k", [((2, 20, 17, 2), 7), ((1, 9, 12, 3), 3)])
+def test_few_channel_conv_and_its_gradients_are_xlas_convolution(shape, k):
+    """CBAM's spatial conv as shifted planes: the map and both gradients of an XLA 'same' convolution."""
+    x = jax.random.normal(jax.random.key(0), shape)
+    kernel = jax.random.normal(jax.random.key(1), (k, k, shape[-1], 1))
+    cotangent = jax.random.normal(jax.random.key(2), shape[:3] + (1,))
+    xla = lambda x, w: jax.lax.conv_general_dilated(x, w, (1, 1), [(k // 2, k // 2)] * 2,  # noqa: E731
+                                                    dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    np.testing.assert_allclose(layers.few_channel_conv(x, kernel), xla(x, kernel), rtol=1e-5, atol=1e-5)
+    for got, want in zip(jax.grad(lambda x, w: jnp.sum(layers.few_channel_conv(x, w) * cotangent), (0, 1))(x, kernel),
+                         jax.grad(lambda x, w: jnp.sum(xla(x, w) * cotangent), (0, 1))(x, kernel)):
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * float(jnp.abs(want).max()))
+
+
+class _SpatialAttentionAsNnConv(nn.Module):
+    """SpatialAttention as it was: flax's nn.Conv."""
+
+    @nn.compact
+    def __call__(self, x):
+        pooled = jnp.concatenate([jnp.mean(x, axis=-1, keepdims=True), jnp.max(x, axis=-1, keepdims=True)], axis=-1)
+        return nn.sigmoid(layers.conv(1, 7, use_bias=False, name="conv")(pooled))
+
+
+def test_spatial_attention_keeps_nn_conv_parameters_and_maps():
+    """Same parameter tree and initial values as with nn.Conv (checkpoints and the torch mirror do not change)."""
+    x = jax.random.normal(jax.random.key(0), (2, 24, 20, 6))
+    ours = layers.SpatialAttention().init(jax.random.key(3), x)
+    theirs = _SpatialAttentionAsNnConv().init(jax.random.key(3), x)
+    assert jax.tree.structure(ours) == jax.tree.structure(theirs)
+    np.testing.assert_array_equal(ours["params"]["conv"]["kernel"], theirs["params"]["conv"]["kernel"])
+    np.testing.assert_allclose(layers.SpatialAttention().apply(ours, x), _SpatialAttentionAsNnConv().apply(ours, x),
+                               rtol=1e-5, atol=1e-6)
+
+
 def test_max_pool_is_torchs_floor_mode_and_trains_as_reduce_window_max_does(monkeypatch):
     """`max_pool_2x2` (a max over a reshape, for speed) gives the maps of flax's reduce_window pooling, drops
     an odd last row and column as torch's floor mode does, and a CBAM network's parameter gradients

@@ -173,6 +173,9 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
     batch = next(iter(make_loader(reader, None, PipelineConfig.from_train(config), train=True)))
     model = models.build(config.network)
     variables = jax.device_get(models.init_variables(model, jax.random.key(0), (64, 64)))  # host copy: steps donate
+    if sys.argv[2] == "float64":  # the same step in float64 (JAX_ENABLE_X64): rounding can no longer hide a gap
+        wide = lambda a: np.asarray(a, np.float64) if np.asarray(a).dtype == np.float32 else a
+        variables, batch = jax.tree.map(wide, variables), {k: wide(v) for k, v in batch.items()}
     # SGD, not Adam: conv biases before BatchNorm have a true gradient of zero, and Adam scales the float
     # noise there up to +-lr, which would hide a real difference between the two steps or fake one.
     import optax
@@ -194,17 +197,22 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_four_device_step_equals_single_device(synthetic_root):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run([sys.executable, "-c", MULTI_DEVICE_SCRIPT, str(synthetic_root)], env=env, cwd=REPO,
+@pytest.mark.parametrize("dtype, gap", [("float32", 5e-3), ("float64", 1e-10)])
+def test_four_device_step_equals_single_device(synthetic_root, dtype, gap):
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu",
+           "JAX_ENABLE_X64": "1" if dtype == "float64" else "0"}
+    proc = subprocess.run([sys.executable, "-c", MULTI_DEVICE_SCRIPT, str(synthetic_root), dtype], env=env, cwd=REPO,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["loss1"] == pytest.approx(result["loss4"], rel=1e-5)
     assert result["update_norm"] > 1e-2  # the step did move the parameters (and the batch statistics)
-    # One step, so float reassociation stays at its own size (measured 6e-6 to 2e-4: BatchNorm variances are
-    # E[x^2] - E[x]^2, which magnifies reordered sums); later steps amplify it.
-    assert result["relative_update_gap"] < 1e-3
+    # One step, so float reassociation stays at its own size; later steps amplify it. In float32 measured 6e-6
+    # to 2e-4 with XLA's convolutions, 1.7e-3 since CBAM's spatial conv is a sum of 98 shifted planes
+    # (BatchNorm variances are E[x^2] - E[x]^2, which magnifies reordered sums). In float64 it is 2e-14: the
+    # sharded program is the single-device one, and a real difference (a per-device statistic, a gradient
+    # routed elsewhere) would show far above that.
+    assert result["relative_update_gap"] < gap
 
 
 def test_evaluate_command_scores_a_checkpoint_and_draws_it(full_run, tmp_path, capsys):

@@ -122,15 +122,73 @@ class ChannelAttention(nn.Module):
         return nn.sigmoid(fc2(nn.relu(fc1(avg))) + fc2(nn.relu(fc1(mx))))
 
 
+def _shifted_sum(planes: list[jax.Array], weights: jax.Array) -> jax.Array:
+    """sum over taps (dy, dx) and planes c of weights[dy, dx, c] * plane_c shifted by (dy - r, dx - r), zero
+    padded: a 'same' k x k correlation of (B, H, W) planes to one plane."""
+    k = weights.shape[0]
+    r = k // 2
+    h, w = planes[0].shape[1:3]
+    padded = [jnp.pad(p, ((0, 0), (r, r), (r, r))) for p in planes]
+    out = None
+    for dy in range(k):
+        for dx in range(k):
+            for c, p in enumerate(padded):
+                term = p[:, dy:dy + h, dx:dx + w] * weights[dy, dx, c]
+                out = term if out is None else out + term
+    return out
+
+
+def _xla_conv(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    r = kernel.shape[0] // 2
+    return jax.lax.conv_general_dilated(x, kernel, (1, 1), ((r, r), (r, r)),
+                                        dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+
+@jax.custom_vjp
+def few_channel_conv(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """The bias-free 'same' convolution of NHWC `x` (a few channels) with an HWIO `kernel` of one output, as a
+    sum of shifted planes. XLA's CPU convolution is slow for so few channels: CBAM's 7x7 2 -> 1 spatial conv
+    took more time than a Fire module (benchmarks/README.md). The input gradient is the same kind of sum
+    (flipped kernel); the kernel's gradient, a reduction over the whole batch, stays XLA's."""
+    return _shifted_sum([x[..., c] for c in range(x.shape[-1])], kernel[..., 0])[..., None]
+
+
+def _few_channel_conv_fwd(x, kernel):
+    return few_channel_conv(x, kernel), (x, kernel)
+
+
+def _few_channel_conv_bwd(saved, grad):
+    x, kernel = saved
+    flipped = kernel[::-1, ::-1, :, 0]
+    grad_x = jnp.stack([_shifted_sum([grad[..., 0]], flipped[..., c:c + 1]) for c in range(x.shape[-1])], axis=-1)
+    grad_kernel = jax.vjp(lambda k: _xla_conv(x, k), kernel)[1](grad)[0]
+    return grad_x, grad_kernel
+
+
+few_channel_conv.defvjp(_few_channel_conv_fwd, _few_channel_conv_bwd)
+
+
 class SpatialAttention(nn.Module):
-    """CBAM spatial attention: [channel mean, channel max] -> bias-free 7x7 conv (padding 3) -> sigmoid."""
+    """CBAM spatial attention: [channel mean, channel max] -> bias-free 7x7 conv (padding 3) -> sigmoid.
+
+    The conv's kernel is ``conv/kernel`` (7, 7, 2, 1), initialised as flax's ``nn.Conv`` does, run by
+    `few_channel_conv`."""
 
     kernel: int = 7
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         pooled = jnp.concatenate([jnp.mean(x, axis=-1, keepdims=True), jnp.max(x, axis=-1, keepdims=True)], axis=-1)
-        return nn.sigmoid(conv(1, self.kernel, use_bias=False, name="conv")(pooled))
+        return nn.sigmoid(_SpatialConv(self.kernel, name="conv")(pooled))
+
+
+class _SpatialConv(nn.Module):
+    kernel: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (self.kernel, self.kernel, x.shape[-1], 1))
+        return few_channel_conv(x, kernel.astype(x.dtype))
 
 
 class CBAM(nn.Module):
