@@ -5,6 +5,7 @@ numpy/scipy only (no JAX), deterministic, so that an on-device decoder can be te
 1. `smooth_maps`: q = gaussian(q, 2), angle = gaussian(atan2(sin, cos) / 2, 2),
    width_px = gaussian(width * width_scale, 1). scipy.ndimage.gaussian_filter with mode='nearest' and
    truncate=4 is what GG-CNN's skimage.filters.gaussian computes; all in float64.
+   The class head's q is its classifier's grasp probability (`grasp_maps`), not its regressed quality map.
 2. `decode_grasps`: local maxima like skimage's peak_local_max(min_distance, threshold_abs, num_peaks,
    exclude_border=True) as GG-CNN calls it, on the quality *key* (below): a peak's key equals the maximum
    key of its (2 d + 1)^2 window (clipped at the image edge), its quality is > threshold, and it lies at
@@ -108,27 +109,40 @@ def decode_grasps(q, angle, width_px, max_grasps: int = 1, min_distance: int = 2
     return grasps
 
 
+def foreground_probability(logits) -> np.ndarray:
+    """1 - softmax(logits)[..., 0] in float64, as sum(exp(l_1..18 - m)) / sum(exp(l - m)) so that it keeps its
+    precision where the background's probability is near 1."""
+    logits = np.asarray(logits, dtype=np.float64)
+    e = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    return e[..., 1:].sum(axis=-1) / e.sum(axis=-1)
+
+
 def grasp_maps(maps: dict, width_scale: float = WIDTH_SCALE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(quality, angle, width in px) of one image's network maps, smoothed as decoding sees them.
 
     Maps are keyed like render_grasp_maps ('quality', 'cos', 'sin', 'width'). With 'angle_logits' (H, W, 19)
-    in place of cos/sin, the angle at each pixel is the centre of the best non-background class (argmax over
-    classes 1..18; ties -> lowest class), not smoothed: a blurred class angle would fall between classes and
-    blur across the +-90 degree wrap. Quality and width are smoothed as in `smooth_maps`.
+    in place of cos/sin (the class head), the quality decoded is the classifier's grasp probability
+    (`foreground_probability`), smoothed like a quality map; the head's regressed 'quality' map is not read.
+    Why: the cross-entropy that trains the classes weighs grasp pixels 40 times (`--grasp-weight`), the
+    quality MSE does not, and on the real crops the class probability put the top-1 grasp on a true rectangle
+    more often (docs/real-crops.md). The angle at each pixel is the centre of the best non-background class
+    (argmax over classes 1..18; ties -> lowest class), not smoothed: a blurred class angle would fall between
+    classes and blur across the +-90 degree wrap. Width is smoothed as in `smooth_maps`.
     """
-    for key in ("quality", "width"):
-        if key not in maps:
-            raise KeyError(f"decode_maps: maps lack '{key}' (have {sorted(maps)})")
+    if "width" not in maps:
+        raise KeyError(f"decode_maps: maps lack 'width' (have {sorted(maps)})")
     if "angle_logits" in maps:
         logits = np.asarray(maps["angle_logits"], dtype=np.float64)
         if logits.ndim != 3 or logits.shape[-1] != NUM_ANGLE_CLASSES:
             raise ValueError(
                 f"map 'angle_logits': expected shape (H, W, {NUM_ANGLE_CLASSES}) for one image, got {logits.shape}"
             )
-        q = _gaussian(_plane(maps["quality"], "quality"), Q_SIGMA)
+        q = _gaussian(foreground_probability(logits), Q_SIGMA)
         width_px = _gaussian(_plane(maps["width"], "width") * width_scale, WIDTH_SIGMA)
         angle = class_to_angle(np.argmax(logits[..., 1:], axis=-1) + 1)
         return q, angle, width_px
+    if "quality" not in maps:
+        raise KeyError(f"decode_maps: maps lack 'quality' (have {sorted(maps)})")
     if "cos" in maps and "sin" in maps:
         return smooth_maps(maps["quality"], maps["cos"], maps["sin"], maps["width"], width_scale)
     raise KeyError(f"decode_maps: maps need 'cos' and 'sin' or 'angle_logits' (have {sorted(maps)})")
@@ -139,3 +153,33 @@ def decode_maps(maps: dict, max_grasps: int = 1, min_distance: int = 20, thresho
     """Grasps of one image's maps (`grasp_maps` for the keys and the smoothing), best first."""
     q, angle, width_px = grasp_maps(maps, width_scale)
     return decode_grasps(q, angle, width_px, max_grasps, min_distance, threshold, exclude_border)
+
+
+def mirrored_classes() -> np.ndarray:
+    """Class c -> the class of the mirrored angle (a left-right mirror maps theta to -theta)."""
+    from jaxgrasp.grasp import angle_to_class, class_to_angle
+
+    return np.array([0] + [int(angle_to_class(-class_to_angle(c))) for c in range(1, NUM_ANGLE_CLASSES)])
+
+
+def flip_average(maps: dict, mirrored: dict) -> dict:
+    """Test-time flip: the maps of a batch (B, H, W[, k]) averaged with `mirrored`, the same network's maps of
+    the left-right mirrored batch, mirrored back (columns reversed; theta -> -theta: sin 2theta negated, angle
+    classes mirrored). Quality, cos, sin and width are averaged; the class logits become the log of the
+    averaged class probabilities, so that a softmax of them is that average. Same keys as `maps`; numpy.
+
+    Why: on the real crops the average placed the top-1 grasp better than either pass (docs/real-crops.md),
+    for twice the forward passes."""
+    out = {}
+    for key, value in maps.items():
+        a = np.asarray(value, np.float64)
+        b = np.asarray(mirrored[key], np.float64)[:, :, ::-1]
+        if key == "angle_logits":
+            def probs(logits):
+                e = np.exp(logits - logits.max(axis=-1, keepdims=True))
+                return e / e.sum(axis=-1, keepdims=True)
+
+            out[key] = np.log((probs(a) + probs(b)[..., mirrored_classes()]) / 2)
+        else:
+            out[key] = (a - b) / 2 if key == "sin" else (a + b) / 2
+    return out

@@ -21,6 +21,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from jaxgrasp.decode import decode_distance, decode_maps
+from jaxgrasp.decode import flip_average as average_with_mirror
 from jaxgrasp.frames import InputSpec, PreparedFrame, prepare_frame, to_frame
 from jaxgrasp.grasp import Grasp
 
@@ -42,7 +43,9 @@ class GraspDetector:
     """A network's forward (`predict`) with the input spec it was trained on and the decoding settings.
 
     `threshold` is the smoothed-quality floor of a peak (GG-CNN's 0.2); `min_distance` the peak spacing in
-    input pixels (default: GG-CNN's 20 px at 300 px, scaled to input_size as evaluation does).
+    input pixels (default: GG-CNN's 20 px at 300 px, scaled to input_size as evaluation does). `flip_average`:
+    decode the average of the frame's maps and its mirror image's (`jaxgrasp.decode.flip_average`; two
+    forward passes per frame).
     """
 
     predict: Predict
@@ -50,6 +53,7 @@ class GraspDetector:
     source: str
     threshold: float = 0.2
     min_distance: int | None = None
+    flip_average: bool = False
 
     # -- construction ------------------------------------------------------------------------------------
     @classmethod
@@ -114,6 +118,8 @@ class GraspDetector:
             raise ValueError(f"max_grasps must be at least 1, got {max_grasps}")
         frame = prepare_frame(self.spec, depth, rgb, depth_scale)
         maps = self.predict(frame.image[None])
+        if self.flip_average:  # two calls, not a batch of two: an export may take batch 1 only
+            maps = average_with_mirror(maps, self.predict(np.ascontiguousarray(frame.image[None, :, ::-1])))
         one = {k: np.asarray(v)[0] for k, v in maps.items()}
         in_input = decode_maps(one, max_grasps=int(max_grasps), min_distance=self.peak_spacing,
                                threshold=self.threshold)

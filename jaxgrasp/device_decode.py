@@ -11,8 +11,9 @@ The steps follow the reference exactly (see `jaxgrasp.decode`'s docstring):
    and scipy's summation order for a symmetric kernel (centre tap, then the pairs x[i-j] + x[i+j] from the
    outermost in). Angle (atan2(sin, cos) / 2, sigma 2) and width (width * width_scale, sigma 1) are only
    read at the k peaks, so they are smoothed there alone (the same sums on a (2r+1)^2 patch with clamped
-   indices), not over the whole map. The class head's angle is the centre of argmax over classes 1..18
-   (ties -> lowest class), unsmoothed.
+   indices), not over the whole map. The class head's quality is its grasp probability,
+   1 - softmax(logits)[..., 0] (`jaxgrasp.decode.foreground_probability`), and its angle the centre of argmax
+   over classes 1..18 (ties -> lowest class), unsmoothed.
 2. Decisions are taken on the reference's quality key (q rounded to a multiple of 2^-24,
    `jaxgrasp.decode.quality_key`): a peak's key equals the maximum key of its (2d+1)^2 window clipped at the
    edges (a max-pool with -inf padding), its quality is > threshold and it lies >= d pixels from every border
@@ -170,19 +171,23 @@ def decode_arrays(maps: dict, max_grasps: int = 1, min_distance: int = 20, thres
                   ) -> dict[str, jax.Array]:
     """The traceable decoding behind `decode_device`, in `dtype` (float64 needs x64 enabled while tracing):
     for fusing decoding into one's own jit-compiled function. Same arguments and outputs."""
-    for key in ("quality", "width"):
+    classes = "angle_logits" in maps
+    for key in ("width",) if classes else ("quality", "width"):
         if key not in maps:
             raise KeyError(f"decode_device: maps lack '{key}' (have {sorted(maps)})")
-    q = smooth(_planes(maps, "quality", dtype), Q_SIGMA)
-    rows, cols, valid = find_peaks(q, max_grasps, min_distance, threshold, exclude_border)
-    bi = jnp.arange(q.shape[0])[:, None]
-    width = _planes(maps, "width", dtype)
-    width = _smooth_at(width * jnp.asarray(width_scale, width.dtype), rows, cols, WIDTH_SIGMA)
-    if "angle_logits" in maps:
+    if classes:
         logits = jnp.asarray(maps["angle_logits"])
         if logits.ndim != 4 or logits.shape[-1] != NUM_ANGLE_CLASSES:
             raise ValueError(f"decode_device: map 'angle_logits' must be (B, H, W, {NUM_ANGLE_CLASSES}), "
                              f"got {tuple(logits.shape)}")
+        q = smooth(foreground_probability(logits.astype(dtype)), Q_SIGMA)
+    else:
+        q = smooth(_planes(maps, "quality", dtype), Q_SIGMA)
+    rows, cols, valid = find_peaks(q, max_grasps, min_distance, threshold, exclude_border)
+    bi = jnp.arange(q.shape[0])[:, None]
+    width = _planes(maps, "width", dtype)
+    width = _smooth_at(width * jnp.asarray(width_scale, width.dtype), rows, cols, WIDTH_SIGMA)
+    if classes:
         cls = jnp.argmax(logits[bi, rows, cols, 1:], axis=-1) + 1  # (B, K)
         angle = jnp.radians(-90.0 + 10.0 * (cls.astype(q.dtype) - 1.0))
     elif "cos" in maps and "sin" in maps:
@@ -192,6 +197,12 @@ def decode_arrays(maps: dict, max_grasps: int = 1, min_distance: int = 20, thres
         raise KeyError(f"decode_device: maps need 'cos' and 'sin' or 'angle_logits' (have {sorted(maps)})")
     quality = jnp.clip(q[bi, rows, cols], 0.0, 1.0)  # jaxgrasp.decode.clip_quality
     return {"x": cols, "y": rows, "angle": angle, "width": width, "quality": quality, "valid": valid}
+
+
+def foreground_probability(logits: jax.Array) -> jax.Array:
+    """`jaxgrasp.decode.foreground_probability` in the logits' dtype: (B, H, W, 19) -> (B, H, W)."""
+    e = jnp.exp(logits - jnp.max(logits, axis=-1, keepdims=True))
+    return jnp.sum(e[..., 1:], axis=-1) / jnp.sum(e, axis=-1)
 
 
 _decode_jit = jax.jit(decode_arrays, static_argnames=("max_grasps", "min_distance", "exclude_border", "dtype"))

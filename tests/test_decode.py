@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from jaxgrasp.decode import decode_grasps, decode_maps, peak_positions, smooth_maps
+from jaxgrasp.decode import (
+    decode_grasps,
+    decode_maps,
+    flip_average,
+    foreground_probability,
+    mirrored_classes,
+    peak_positions,
+    smooth_maps,
+)
 from jaxgrasp.grasp import NUM_ANGLE_CLASSES, WIDTH_SCALE, Grasp, grasp_correct, render_grasp_maps
 
 
@@ -41,14 +49,28 @@ def test_trailing_channel_and_angle_logits():
     with_channel = {k: v[..., None] for k, v in maps.items() if k != "angle_class"}
     assert decode_maps(with_channel) == decode_maps(maps)
 
-    # Classification head: a one-hot of the target class, with a large background logit that must be ignored.
+    # Classification head: a one-hot of the target class (background outside the grasp). Inside, the
+    # background logit is the largest, yet the grasp probability (0.40) is the quality and the angle is the
+    # best non-background class. The regressed quality map is not read: zeros leave the grasp where it was.
     logits = np.eye(NUM_ANGLE_CLASSES)[maps["angle_class"]] * 5.0
-    logits[..., 0] = 100.0
-    cls_maps = {"quality": maps["quality"], "width": maps["width"][..., None], "angle_logits": logits}
+    inside = maps["angle_class"] > 0
+    logits[inside, 0] = 5.5
+    cls_maps = {"quality": np.zeros_like(maps["quality"]), "width": maps["width"][..., None], "angle_logits": logits}
     (g,) = decode_maps(cls_maps)
     assert g.angle == pytest.approx(math.radians(-40))  # class 6's centre, unsmoothed
-    assert maps["quality"][int(g.y), int(g.x)] == 1
+    assert inside[int(g.y), int(g.x)]
+    assert 0.3 < g.quality < foreground_probability(logits[inside][0]) + 1e-12
     assert grasp_correct(g, truth.to_rectangle()[None])
+    assert decode_maps({k: v for k, v in cls_maps.items() if k != "quality"}) == [g]
+
+
+def test_foreground_probability_is_one_minus_background_and_keeps_small_values():
+    logits = np.random.default_rng(0).normal(size=(4, 5, NUM_ANGLE_CLASSES)) * 3
+    p = np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)
+    np.testing.assert_allclose(foreground_probability(logits), 1 - p[..., 0], rtol=1e-12)
+    sure = np.zeros(NUM_ANGLE_CLASSES)
+    sure[0] = 60.0  # 1 - p0 is 0 in float64; the ratio keeps 18 e^-60
+    assert foreground_probability(sure) == pytest.approx(18 * math.exp(-60), rel=1e-12)
 
 
 def test_smooth_maps_matches_gg_cnn_recipe():
@@ -161,3 +183,28 @@ def test_failure_diagnosis_separates_angle_from_placement():
     assert diagnose_grasp(turned, truths) == {"angle_ok": False, "place_ok": True}
     beside = Grasp(50 + 14 * math.sin(0.3), 40 + 14 * math.cos(0.3), 0.3, 30, 12)  # off along the jaw axis
     assert diagnose_grasp(beside, truths) == {"angle_ok": True, "place_ok": False}
+
+
+def test_mirrored_classes_negate_the_angle():
+    m = mirrored_classes()
+    assert m[0] == 0 and np.array_equal(m[m], np.arange(NUM_ANGLE_CLASSES))  # background stays, an involution
+    assert (m[1], m[10], m[2], m[6]) == (1, 10, 18, 14)  # -90 = 90, 0, -80 -> 80, -40 -> 40 degrees
+
+
+def test_flip_average_of_a_true_mirror_image_is_the_maps_themselves():
+    rng = np.random.default_rng(2)
+    q, c, s, w = rng.uniform(-1, 1, (4, 2, 10, 12, 1))
+    regression = {"quality": q, "cos": c, "sin": s, "width": w}
+    mirror = {"quality": q[:, :, ::-1], "cos": c[:, :, ::-1], "sin": -s[:, :, ::-1], "width": w[:, :, ::-1]}
+    for key, value in flip_average(regression, mirror).items():
+        np.testing.assert_allclose(value, regression[key], err_msg=key)
+    logits = rng.normal(size=(2, 10, 12, NUM_ANGLE_CLASSES)) * 3
+    mirror_logits = logits[:, :, ::-1][..., mirrored_classes()]
+    got = flip_average({"angle_logits": logits}, {"angle_logits": mirror_logits})["angle_logits"]
+    softmax = lambda x: np.exp(x) / np.exp(x).sum(-1, keepdims=True)  # noqa: E731
+    np.testing.assert_allclose(softmax(got), softmax(logits), rtol=1e-12)
+    # an unmirrored second pass is averaged in: a constant angle of 30 degrees and its mirror give sin 0
+    const = np.full((1, 4, 4), 0.5)
+    mixed = flip_average({"sin": const, "cos": const}, {"sin": const, "cos": const})
+    np.testing.assert_allclose(mixed["sin"], 0.0)
+    np.testing.assert_allclose(mixed["cos"], 0.5)

@@ -330,3 +330,21 @@ def test_predict_without_arguments_runs_the_default_checkpoint_on_a_synthetic_sc
     assert (tmp_path / "checkpoints" / "cornell.predict" / "synthetic-0.grasps.png").is_file()
     assert record["grasps"] == grasps_to_json(GraspDetector.from_checkpoint(tiny_ckpt).detect(
         depth=generate_sample(0, 0).depth, max_grasps=5))
+
+
+def test_flip_average_runs_the_mirrored_frame_and_decodes_the_average():
+    depth = np.full((480, 640), 0.7, np.float32)
+    cv2.circle(depth, (372, 201), 14, 0.62, -1)
+    plain = _object_detector()
+    seen = []
+
+    def predict(x):
+        seen.append(x.copy())
+        return plain.predict(x)
+
+    flipped = GraspDetector(predict=predict, spec=plain.spec, source="depth peak", flip_average=True)
+    (g,) = flipped.detect(depth=depth, max_grasps=1)
+    assert len(seen) == 2 and np.array_equal(seen[1], seen[0][:, :, ::-1])
+    # the fake network is mirror-equivariant (quality from depth, angle 0), so the average is its own maps
+    assert (g.x, g.y, g.angle) == pytest.approx(tuple(getattr(plain.detect(depth=depth, max_grasps=1)[0], k)
+                                                      for k in ("x", "y", "angle")))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from jaxgrasp.decode import decode_maps
+from jaxgrasp.decode import decode_maps, foreground_probability
 from jaxgrasp.decode import peak_positions as host_peaks
 from jaxgrasp.device_decode import (
     _smooth_at,
@@ -168,7 +168,14 @@ def test_random_network_maps_decode_like_the_host(head):
     q = maps["quality"]
     maps["quality"] = (q - q.mean()) / q.std() * 0.3 + 0.3  # bring its peaks above the 0.2 threshold
     if head == "classification":
-        assert maps["angle_logits"].shape == (6, 96, 112, NUM_ANGLE_CLASSES)
+        logits = maps["angle_logits"]
+        assert logits.shape == (6, 96, 112, NUM_ANGLE_CLASSES)
+        # The class head's quality is its grasp probability: set the background logit so that it is the
+        # map above (clipped), as a random network's would be nearly flat.
+        fg = np.clip(maps.pop("quality")[..., 0], 0.01, 0.99)
+        rest = np.log(np.exp(logits[..., 1:]).sum(-1))
+        logits[..., 0] = rest + np.log((1 - fg) / fg)
+        np.testing.assert_allclose(foreground_probability(logits), fg, rtol=1e-4)
     assert assert_same_grasps(maps, 5, 5) > 6
     assert assert_same_grasps(maps, 5, 20) > 3
     assert assert_same_grasps(maps, 5, 5, "float32") > 6

@@ -45,3 +45,21 @@ def test_ground_truth_maps_score_100_percent_and_padding_counts_nowhere(loader):
 def test_maps_of_the_wrong_place_score_0_percent(loader):
     metrics, _ = evaluate(_step(shift=True), None, loader, lambda b: b, top_k=1, min_distance=5)
     assert metrics["val_accuracy"] == 0.0 and metrics["val_top1_place_ok"] == 0.0
+
+
+def test_flip_average_runs_each_batch_mirrored_too_and_averages_it_back(loader):
+    """A network that sees the mirror image and answers with the mirrored maps (sin 2theta negated) scores as
+    the plain one; each batch runs twice, and the losses are the first pass's."""
+    calls = []
+
+    def eval_step(_variables, batch):
+        mirrored = len(calls) % 2 == 1
+        calls.append(mirrored)
+        maps = {k: np.asarray(batch[k], np.float32) for k in MAPS}
+        if mirrored:
+            maps = {k: (-v if k == "sin" else v)[:, :, ::-1] for k, v in maps.items()}
+        return maps, {"loss": np.where(np.asarray(batch["valid"]), 1.0 + mirrored, 100.0)}
+
+    metrics, _ = evaluate(eval_step, None, loader, lambda b: b, top_k=1, min_distance=5, flip_average=True)
+    assert calls == [False, True, False, True]  # two batches, each also mirrored
+    assert metrics["val_accuracy"] == 1.0 and metrics["val_loss"] == 1.0

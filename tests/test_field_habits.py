@@ -57,7 +57,7 @@ def test_iou_threshold_is_a_run_flag_and_checked():
 def test_evaluate_split_takes_a_fraction_and_refuses_augment(capsys):
     from train.evaluate import main, split_arg
 
-    assert split_arg("val") == "val" and split_arg("0.9") == 0.9
+    assert split_arg("val") == "val" and split_arg("test") == "test" and split_arg("0.9") == 0.9
     with pytest.raises(argparse.ArgumentTypeError, match="training fraction"):
         split_arg("1.5")
     with pytest.raises(SystemExit):

@@ -19,18 +19,18 @@ import pathlib
 
 from jaxgrasp.training.config import BoolFlag
 
-SPLITS = ("train", "val", "all")
+SPLITS = ("train", "val", "test", "all")
 
 
 def split_arg(text: str):
-    """train | val | all, or a training fraction in (0, 1) (GG-CNN's --split 0.9: score the remaining 10%)."""
+    """train | val | test | all, or a training fraction in (0, 1) (GG-CNN's --split 0.9: score the remaining 10%)."""
     if text in SPLITS:
         return text
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"expected train, val, all or a training fraction in (0, 1), got {text!r}") from None
+            f"expected train, val, test, all or a training fraction in (0, 1), got {text!r}") from None
     if not 0.0 < value < 1.0:
         raise argparse.ArgumentTypeError(f"a training fraction must be in (0, 1), got {text}")
     return value
@@ -44,8 +44,9 @@ def main(argv=None):
                              "(--network: GG-CNN's name for it) (default: %(default)s)")
     parser.add_argument("--step", default="best", help="best (default), latest or a step number")
     parser.add_argument("--split", type=split_arg, default="val",
-                        help="split of the run's data to score: train, val or all; or a training fraction such as "
-                             "0.9 (GG-CNN's): the validation part of a split with that fraction is scored, also on "
+                        help="split of the run's data to score: train, val, test (of a 3-way --split-file) or all; "
+                             "or a training fraction such as 0.9 (GG-CNN's): the validation part of a split with "
+                             "that fraction is scored, also on "
                              "another data set (default: val)")
     parser.add_argument("--dataset", default=None, help="score another data set: cornell, jacquard, cornell-crops")
     parser.add_argument("--dataset-path", default=None, help="its folder")
@@ -63,6 +64,9 @@ def main(argv=None):
                         help="write each scored image's best grasp in the frame's pixels for the Jacquard "
                              "benchmark (GG-CNN's format: name line, x;y;theta;w;h line); PATH a file, or a folder "
                              "for one <name>.txt per image (default PATH: <ckpt stem>.jacquard_output.txt)")
+    parser.add_argument("--flip-average", action="store_true",
+                        help="decode the average of each image's maps and its mirror image's (two forward passes; "
+                             "better placed grasps on the real crops, docs/real-crops.md)")
     parser.add_argument("--vis", action="store_true",
                         help="show the figure in a window where there is a display (else say where the PNG is)")
     data = parser.add_argument_group("data options (default: the run's)")
@@ -98,6 +102,7 @@ def main(argv=None):
         jacquard = stem.with_suffix(".jacquard_output.txt")
     metrics = evaluate_checkpoint(ckpt, step=args.step, split="val" if fraction else args.split, figure=figure,
                                   figure_samples=args.figure_samples, fraction=fraction, jacquard_output=jacquard,
+                                  flip_average=args.flip_average,
                                   dataset=args.dataset, dataset_path=args.dataset_path, split_file=args.split_file,
                                   batch_size=args.batch_size, top_k=args.top_k, crop=args.crop, progress=False,
                                   iou_threshold=args.iou_threshold, use_depth=args.use_depth, use_rgb=args.use_rgb,

@@ -1,7 +1,8 @@
 """The model flags that the robot-side commands share (`train.ros_bag`, `train.live`), and the one helper
 that builds their `GraspDetector`.
 
-    add_model_arguments(parser)                # --ckpt DIR | --export FILE | --pretrained NAME, --threshold
+    add_model_arguments(parser)                # --ckpt DIR | --export FILE | --pretrained NAME, --threshold,
+                                               # --flip-average
     detector = build_detector(model_choice(args))
 
 One source at a time: an export of `train.export` (torch, TorchScript or ONNX: runs without JAX), a
@@ -37,6 +38,7 @@ class ModelChoice:
     export: str | None = None
     pretrained: str | None = None
     threshold: float = DEFAULT_THRESHOLD
+    flip_average: bool = False
 
     @property
     def source(self) -> tuple[str, str]:
@@ -52,7 +54,7 @@ class ModelChoice:
 
 
 def add_model_arguments(parser: argparse.ArgumentParser) -> None:
-    """--ckpt / --export / --pretrained (mutually exclusive) and --threshold."""
+    """--ckpt / --export / --pretrained (mutually exclusive), --threshold and --flip-average."""
     group = parser.add_argument_group("model (one of)")
     exclusive = group.add_mutually_exclusive_group()
     for name, help_text in SOURCES.items():
@@ -60,10 +62,14 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
                        help="smoothed-quality floor of a grasp (default: %(default)s; --threshold=-inf keeps every "
                             "peak)")
+    group.add_argument("--flip-average", action="store_true",
+                       help="decode the average of the frame's maps and its mirror image's: two forward passes, "
+                            "better placed grasps on the real crops (docs/real-crops.md)")
 
 
 def model_choice(args: argparse.Namespace) -> ModelChoice:
-    return ModelChoice(**{k: getattr(args, k) for k in SOURCES}, threshold=args.threshold)
+    return ModelChoice(**{k: getattr(args, k) for k in SOURCES}, threshold=args.threshold,
+                       flip_average=args.flip_average)
 
 
 def build_detector(choice: ModelChoice, **settings):
@@ -71,7 +77,7 @@ def build_detector(choice: ModelChoice, **settings):
     from jaxgrasp.detect import GraspDetector
 
     kind, value = choice.source
-    settings = dict(settings, threshold=choice.threshold)
+    settings = dict(settings, threshold=choice.threshold, flip_average=choice.flip_average)
     if kind == "pretrained":
         kind, value = "ckpt", reference(value)
     if kind == "export":

@@ -33,13 +33,14 @@ def config_from_checkpoint(stored: dict | None, **overrides) -> TrainConfig:
 def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", split: str = "val",
                         figure: str | pathlib.Path | None = None, figure_samples: int = 6,
                         fraction: float | None = None, jacquard_output: str | pathlib.Path | None = None,
-                        say=print, **overrides) -> dict:
+                        flip_average: bool = False, say=print, **overrides) -> dict:
     """Top-1/top-k accuracy, losses and images/s of a checkpoint on a split of its data set.
 
     `overrides` are TrainConfig fields (e.g. dataset, dataset_path, split_file, batch_size, iou_threshold).
     With another data set than the run's, every sample is scored ('all'), unless `fraction` (GG-CNN's
     --split: the training fraction) is given: then `split` of a split made with that fraction is.
-    Writes `figure` (PNG) and `jacquard_output` (`jaxgrasp.training.predictions`) when given.
+    Writes `figure` (PNG) and `jacquard_output` (`jaxgrasp.training.predictions`) when given. `flip_average`:
+    see `jaxgrasp.training.evaluate.evaluate`.
     """
     checkpoint = read_checkpoint(ckpt, step)
     network, variables = checkpoint.network, checkpoint.variables
@@ -59,9 +60,11 @@ def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", s
     metrics, records = evaluate(make_eval_step(model, mesh, loss=config.loss_fn()), put_replicated(variables, mesh),
                                 loader, lambda b: put_batch(b, mesh), top_k=config.top_k,
                                 min_distance=decode_distance(config.input_size, config.crop_size),
-                                keep_images=figure_samples if figure else 0, iou_threshold=config.iou_threshold)
+                                keep_images=figure_samples if figure else 0, iou_threshold=config.iou_threshold,
+                                flip_average=flip_average)
     metrics.update({"checkpoint": str(pathlib.Path(ckpt).absolute()), "network": network["name"],
-                    "split": "all" if every else split, "samples": len(indices), "iou_threshold": config.iou_threshold})
+                    "split": "all" if every else split, "samples": len(indices), "iou_threshold": config.iou_threshold,
+                    "flip_average": flip_average})
     if figure and distributed.is_main():
         rows = [dict(r, caption=_caption(reader.names[r["index"]], r)) for r in records if "image" in r]
         rows = rows[:figure_samples]

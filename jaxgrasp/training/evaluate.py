@@ -40,6 +40,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from jaxgrasp.decode import decode_maps, grasp_maps
+from jaxgrasp.decode import flip_average as average_with_mirror
 from jaxgrasp.grasp import Grasp, grasp_correct, rectangle_iou, rectangles_to_grasps, wrap_angle
 from jaxgrasp.training.distributed import gather_batch, to_host
 
@@ -140,9 +141,10 @@ def _figure_row(maps: dict, image: np.ndarray, truths: np.ndarray) -> dict:
 
 def evaluate(eval_step: Callable, variables: dict, batches: Iterable[dict], put: Callable, *,
              top_k: int = 5, min_distance: int = 20, max_batches: int | None = None,
-             keep_images: int = 0, iou_threshold: float = 0.25) -> tuple[dict, list[dict]]:
+             keep_images: int = 0, iou_threshold: float = 0.25, flip_average: bool = False) -> tuple[dict, list[dict]]:
     """Mean losses, top-1 / top-k accuracy (and the object metrics where the data has object ids) and
-    images/s over `batches` (at most `max_batches`).
+    images/s over `batches` (at most `max_batches`). `flip_average`: grasps are decoded from the average of
+    each image's maps and its mirror image's (`jaxgrasp.decode.flip_average`); the losses stay the first pass's.
 
     The records of about the first `keep_images` images also carry what `figures.prediction_figure` draws.
     Rows with `valid` False (the padding of a last partial batch, samples that failed to load) count in
@@ -159,6 +161,9 @@ def evaluate(eval_step: Callable, variables: dict, batches: Iterable[dict], put:
             start = time.perf_counter()
             maps, batch_losses = eval_step(variables, put(batch))
             maps = to_host(maps)  # the whole batch's maps, also when it spans several processes
+            if flip_average:
+                mirrored = dict(batch, image=np.ascontiguousarray(np.asarray(batch["image"])[:, :, ::-1]))
+                maps = average_with_mirror(maps, to_host(eval_step(variables, put(mirrored))[0]))
             seconds += time.perf_counter() - start
             images += maps["quality"].shape[0]
             batch = gather_batch({k: v for k, v in batch.items() if k in SCORED or (keep_images and k == "image")})
