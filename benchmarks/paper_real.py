@@ -23,6 +23,7 @@ import json
 import pathlib
 import shlex
 import shutil
+import statistics
 import sys
 import time
 
@@ -106,6 +107,26 @@ def ensure_run(network: str, seed: int, out: pathlib.Path, work: pathlib.Path, d
     return record
 
 
+def rescore(path: pathlib.Path, split_file: str, say=print) -> dict:
+    """Score a finished run's chosen checkpoint again on val and test with today's decoder (the checkpoint
+    stays the one val chose when it ran). The first figures stay in the record under '*_before': test is
+    then read twice, and the report says so."""
+    from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint
+
+    record = json.loads(path.read_text())
+    record.setdefault("test_before", record["test"])
+    record.setdefault("best_val_accuracy_before", record["best_val_accuracy"])
+    val = evaluate_checkpoint(record["checkpoint"], step="best", split="val", split_file=split_file, say=_quiet)
+    record["best_val_accuracy"] = val["val_accuracy"]
+    record["test"] = _test_metrics(record["checkpoint"], split_file)
+    record["rescored"] = time.strftime("%Y-%m-%d")
+    path.write_text(json.dumps(record, indent=1, default=float) + "\n")
+    say(f"{record['network']} seed {record['seed']}: rescored, val top-1 {record['best_val_accuracy_before']:.3f} -> "
+        f"{record['best_val_accuracy']:.3f}, test top-1 {record['test_before']['val_accuracy']:.3f} -> "
+        f"{record['test']['val_accuracy']:.3f}")
+    return record
+
+
 def load_results(out: pathlib.Path) -> dict[str, list[dict]]:
     runs = sorted((out / "results" / "real" / "runs").glob("*/seed*/result.json"))
     results: dict[str, list[dict]] = {}
@@ -177,6 +198,13 @@ def section(results: dict[str, list[dict]], split: dict, env: dict, quick: bool)
                                    "train images/s (fastest epoch)"], body), ""]
     if missing:
         lines += [f"Not run yet: {', '.join(missing)} (`python -m benchmarks.paper_real` makes them).", ""]
+    again = [r for runs in results.values() for r in runs if "test_before" in r]
+    if again:
+        before = statistics.mean(r["test_before"]["val_accuracy"] for r in again)
+        after = statistics.mean(r["test"]["val_accuracy"] for r in again)
+        lines += [f"Rescored (`--rescore`, {max(r['rescored'] for r in again)}): {len(again)} run(s) scored again "
+                  f"with today's decoder, same checkpoints, so their test split was read twice. Their mean test "
+                  f"top-1 was {100 * before:.1f}% before, {100 * after:.1f}% now.", ""]
     items = orderings(table)
     lines += ["Which of the paper's single-object orderings hold on real photographs (means over seeds):", "",
               *([paper_report._ordering_line(c) for c in items] or ["- none yet: fewer than two networks ran"]), END]
@@ -207,6 +235,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     p.add_argument("--quick", action="store_true", help="a tiny budget: a smoke run of the whole path")
     p.add_argument("--force", action="store_true", help="redo the selected runs even if their results exist")
+    p.add_argument("--rescore", action="store_true", help="score the selected finished runs' chosen checkpoints "
+                                                           "again with today's decoder (no training)")
     return p.parse_args(argv)
 
 
@@ -226,6 +256,13 @@ def main(argv=None) -> dict:
     for network in networks:
         for seed in args.seeds:
             done += 1
+            finished = run_dir(out, network, seed) / "result.json"
+            if args.rescore:
+                if finished.exists():
+                    rescore(finished, str(split_path(out)), say=lambda msg, d=done: say(f"[{d}/{total}] {msg}"))
+                else:
+                    say(f"[{done}/{total}] {network} seed {seed}: not run yet, nothing to rescore")
+                continue
             ensure_run(network, seed, out, work, args.dataset_path, quick=args.quick, force=args.force,
                        say=lambda msg, d=done: say(f"[{d}/{total}] {msg}"))
     results = load_results(out)

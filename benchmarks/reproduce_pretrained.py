@@ -8,7 +8,7 @@ Each seed is one `train.pretrain --recipe cornell-crops --seed S` run (the seed 
 split, so the spread includes the split's); the last step's validation top-1 is compared with the registry's.
 The registry figure reproduces when it lies within the seeds' range widened by two standard deviations
 (with two seeds, the range and the spread are the whole evidence: say so, do not read more into it).
-About 40 minutes a seed on 2 cores; a seed whose run finished is read back, not retrained.
+About 40 minutes a seed on 2 cores; a seed whose run finished is scored again, not retrained.
 """
 
 from __future__ import annotations
@@ -35,9 +35,11 @@ def run_seed(seed: int, out: pathlib.Path, quick: bool) -> dict:
     config = TrainConfig(**values).validate()
     if metrics_file.is_file():
         rows = [json.loads(line) for line in metrics_file.read_text().splitlines() if line.strip()]
-        if len(rows) == config.epochs:
-            print(f"seed {seed}: finished earlier ({metrics_file})")
-            return rows[-1]
+        if len(rows) == config.epochs:  # scored again, so that a decoder change since the run shows
+            from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint
+
+            print(f"seed {seed}: finished earlier ({metrics_file}); scoring its last step again")
+            return evaluate_checkpoint(out / name, step="latest", split="val", say=lambda text: None, progress=False)
     from jaxgrasp.training.loop import fit
 
     result = fit(config, say=lambda text: print(f"seed {seed}: {text}"))

@@ -149,17 +149,45 @@ def test_gpu_quick(tmp_path):
     assert "wrote" in proc.stdout and "img/s" in proc.stdout
 
 
-def test_pooling_quick(tmp_path):
-    """benchmarks/pooling.py: both poolings timed, the printed speed-up is the quotient of the medians."""
-    out = tmp_path / "pooling.json"
-    proc = subprocess.run([sys.executable, str(BENCH / "pooling.py"), "--quick", "--out", str(out)],
+def test_layer_choices_quick(tmp_path):
+    """benchmarks/layer_choices.py: each layer against the version it replaced, in the train step and the
+    batch-1 forward; the printed speed-up is the quotient of the medians."""
+    out = tmp_path / "layer_choices.json"
+    proc = subprocess.run([sys.executable, str(BENCH / "layer_choices.py"), "--quick", "--out", str(out)],
                           env=dict(os.environ), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(out.read_text())
-    assert r["benchmark"] == "pooling" and ENV_KEYS - {"torch_threads"} <= set(r["environment"])
-    (row,) = r["rows"]
-    names = ["reshape (the network's)", "nn.max_pool"]
-    assert row["devices"] == 1 and list(row["stats"]) == names
-    ours, theirs = (row["stats"][n]["median_ms"] for n in names)
-    assert row["speedup"] == pytest.approx(theirs / ours)
-    assert f"nn.max_pool / reshape: {theirs / ours:.2f}x" in proc.stdout
+    assert r["benchmark"] == "layer_choices" and ENV_KEYS - {"torch_threads"} <= set(r["environment"])
+    assert [(row["choice"], row["what"]) for row in r["rows"]] == [
+        ("pooling", "train step, 48 px, batch 2, 1 device(s)"), ("pooling", "forward, 48 px, batch 1"),
+        ("spatial conv", "train step, 48 px, batch 2, 1 device(s)"), ("spatial conv", "forward, 48 px, batch 1")]
+    for row in r["rows"]:
+        other = {"pooling": "nn.max_pool", "spatial conv": "XLA conv"}[row["choice"]]
+        assert list(row["stats"]) == ["the network's", other]
+        ours, theirs = (row["stats"][n]["median_ms"] for n in row["stats"])
+        assert row["speedup"] == pytest.approx(theirs / ours)
+        assert f"{other} / the network's: {theirs / ours:.2f}x" in proc.stdout
+
+
+def test_decoding_benchmark_scores_each_map_it_names():
+    """benchmarks/decoding.py: the quality map peaks off the grasp, the grasp probability on it; the flipped
+    input's maps (mirrored, classes mirrored) agree, so the flip average keeps the grasp."""
+    import numpy as np
+
+    from benchmarks import decoding
+    from jaxgrasp.decode import mirrored_classes
+    from jaxgrasp.grasp import NUM_ANGLE_CLASSES, Grasp, angle_to_class, render_grasp_maps
+
+    truth = Grasp(40, 24, 0.35, 16, 8)
+    target = render_grasp_maps(truth.to_rectangle()[None], (48, 64))
+    quality = np.zeros((48, 64))
+    quality[30:36, 12:18] = 0.9  # a confident quality peak away from the grasp
+    logits = np.zeros((48, 64, NUM_ANGLE_CLASSES))
+    logits[..., 0] = 4.0
+    logits[target["quality"] > 0, angle_to_class(0.35)] = 8.0
+    outputs = {"quality": quality[None, ..., None], "width": target["width"][None, ..., None],
+               "angle_logits": logits[None]}
+    mirrored = {"quality": quality[None, :, ::-1, None], "width": target["width"][None, :, ::-1, None],
+                "angle_logits": logits[None, :, ::-1][..., mirrored_classes()]}
+    scores = decoding.score_batch(outputs, mirrored, truth.to_rectangle()[None, None], np.array([1]), min_distance=4)
+    assert scores == {"quality map": [False], "grasp probability": [True], "grasp probability + flip": [True]}

@@ -67,6 +67,12 @@ def test_report_from_made_up_results_says_which_orderings_hold(tmp_path):
     (claim,) = paper_real.orderings(paper_real.rows(results))  # only the pair that both ran
     assert claim["held"] == "held" and claim["diff"] == pytest.approx(0.11)
     assert "**held**: CBAM-ASPP-SqueezeNet beats SqueezeNet on real crops" in text
+    assert "Rescored" not in text
+    before = _record("squeezenet", 1, 0.72)["test"]
+    again = dict(_record("squeezenet", 1, 0.76), test_before=before, rescored="2026-12-18")
+    text_again = paper_real.section(dict(results, squeezenet=[results["squeezenet"][0], again]), split, env, False)
+    assert ("Rescored (`--rescore`, 2026-12-18): 1 run(s) scored again with today's decoder, same checkpoints, so "
+            "their test split was read twice. Their mean test top-1 was 72.0% before, 76.0% now.") in text_again
 
     md = tmp_path / "results.md"
     md.write_text("# R\n\n## Table 2: single object\n\nrows\n\n## Table 3: multi\n\nmore\n")

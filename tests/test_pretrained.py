@@ -133,9 +133,10 @@ def test_rgb_model_grasps_the_real_cornell_frame_of_a_training_source(real_data,
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="pcd0101 is a validation source: the best grasp misses it (place), as "
-                                       "about 15% of validation crops are missed; strict, so a fix shows")
-def test_rgb_model_on_the_real_cornell_frame_of_a_validation_source(real_data, rgb_detector):
+def test_rgb_model_grasps_the_real_cornell_frame_of_a_validation_source(real_data, rgb_detector):
+    """pcd0101's crops are in the model's validation part. Its best grasp missed (place) while the decoder read
+    the regressed quality map; on the class head's grasp probability it is correct (about 86% of validation
+    crops are)."""
     assert _best_is_correct(rgb_detector, real_data, "pcd0101")
 
 

@@ -79,8 +79,10 @@ MODELS: dict[str, PretrainedModel] = {m.name: m for m in (
                       "source photographs in the train part of a by-source 0.8 split (seed 0)",
         protocol="python -m train.pretrain --recipe cornell-crops (10 epochs x 236 batches of 8 = 18,880 samples, "
                  "128 px input, 224 px crop); the last step, scored on the 469 labelled crops of the other 118 "
-                 "sources (the run's validation split, never trained on)",
-        accuracy={"val_top1": 0.838, "val_top5": 0.906, "val_top1_angle_ok": 0.974, "val_top1_place_ok": 0.851,
+                 "sources (the run's validation split, never trained on), decoded on the class head's grasp "
+                 "probability (jaxgrasp.decode; 0.838 top-1 on its regressed quality map, the decoder before "
+                 "2026-12-18)",
+        accuracy={"val_top1": 0.864, "val_top5": 0.904, "val_top1_angle_ok": 0.979, "val_top1_place_ok": 0.887,
                   "val_crops": 469, "val_sources": 118, "training_samples": 18880},
     ),
 )}
