@@ -146,6 +146,12 @@ def _check_sidecar(data: Any, where) -> None:
     if data["format"] not in FORMATS:
         raise ExportError(f"{where}: unknown export format {data['format']!r} in the sidecar; expected one of "
                           f"{', '.join(FORMATS)}")
+    from jaxgrasp.frames import InputSpec
+
+    try:
+        InputSpec.from_dict(data["input"])
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise ExportError(f"{where}: the sidecar's input spec {data['input']!r} is not one: {exc}") from exc
 
 
 def _embedded_sidecar(path: pathlib.Path) -> dict | None:

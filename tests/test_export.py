@@ -125,8 +125,11 @@ def test_onnx_export_runs_a_batch_of_frames_row_by_row_as_one_frame_each(onnx_ex
 def _bad_sidecars(good: bytes) -> dict:
     version = json.loads(good)
     version["jaxgrasp_export"] = 2
+    spec = json.loads(good)
+    spec["input"]["channels"] = ["infrared"]
     return {"not JSON": b"this is not JSON\n", "truncated": good[: len(good) // 2], "binary": b"\x80\xff\x00\x13PK",
-            "not an object": b"[1, 2, 3]", "wrong version": json.dumps(version).encode()}
+            "not an object": b"[1, 2, 3]", "wrong version": json.dumps(version).encode(),
+            "bad input spec": json.dumps(spec).encode()}
 
 
 BAD_SIDECAR_ERRORS = {
@@ -136,6 +139,7 @@ BAD_SIDECAR_ERRORS = {
     "binary": r"export sidecar is not readable JSON, it may be truncated or corrupt",
     "not an object": r"export sidecar must be a JSON object, got list",
     "wrong version": r"export sidecar version 2, but this jaxgrasp reads version 1; write the export again",
+    "bad input spec": r"the sidecar's input spec .* is not one: input channels must be some of",
 }
 
 
