@@ -390,3 +390,16 @@ def test_node_without_ros_says_how_to_run_it(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "rclpy", None)
     assert main([]) == 2
     assert "needs a ROS 2 installation (rclpy): source /opt/ros/<distro>/setup.bash" in capsys.readouterr().err
+
+
+def test_the_launch_file_passes_every_node_parameter():
+    """grasp_detector.launch.py (not importable without ROS 2) names the node's parameters, in its order."""
+    import ast
+    import pathlib
+
+    from jaxgrasp.ros import node
+
+    tree = ast.parse((pathlib.Path(node.__file__).parent / "launch" / "grasp_detector.launch.py").read_text())
+    (names,) = [ast.literal_eval(n.value) for n in tree.body
+                if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", None) == "PARAMETERS"]
+    assert names == tuple(node.PARAMETERS)

@@ -15,10 +15,10 @@ image's frame_id). use_tf:=true looks up base_frame <- camera frame in TF2 at th
 eye-in-hand camera moves: the robot driver and the hand-eye result, e.g. a static transform from
 train.calibrate's T_end_cam, put it in TF). base_from_camera:=T.json uses a fixed transform instead.
 
-Parameters: export | ckpt (model; an export runs without JAX), threshold (0.2), max_grasps (5),
-depth_topic, rgb_topic ('' or 'none' for depth only), info_topic ('' = camera_info beside the depth topic), use_tf
-(false), base_frame ('': the base_from_camera file's, else base_link), base_from_camera (''), sync_slop
-(0.02 s), tf_timeout (0.1 s).
+Parameters: export | ckpt (model; an export runs without JAX), threshold (0.2), max_grasps (5), flip_average
+(false: also run the mirror image and decode the average, two forward passes), depth_topic, rgb_topic ('' or
+'none' for depth only), info_topic ('' = camera_info beside the depth topic), use_tf (false), base_frame ('':
+the base_from_camera file's, else base_link), base_from_camera (''), sync_slop (0.02 s), tf_timeout (0.1 s).
 
 rclpy, message_filters, tf2_ros and the message packages come from the ROS 2 installation (source its
 setup.bash in the environment where jaxgrasp is installed); they are imported when the node starts.
@@ -32,7 +32,7 @@ import time
 from jaxgrasp.ros.pipeline import DEFAULT_DEPTH_TOPIC, DEFAULT_RGB_TOPIC, NODE_NAME, GraspSettings, Topics
 
 PARAMETERS = {  # name: default (the type follows the default)
-    "export": "", "ckpt": "", "threshold": 0.2, "max_grasps": 5,
+    "export": "", "ckpt": "", "threshold": 0.2, "max_grasps": 5, "flip_average": False,
     "depth_topic": DEFAULT_DEPTH_TOPIC, "rgb_topic": DEFAULT_RGB_TOPIC, "info_topic": "",
     "use_tf": False, "base_frame": "", "base_from_camera": "", "sync_slop": 0.02, "tf_timeout": 0.1,
 }
@@ -63,7 +63,8 @@ def make_node(detector=None, *, node_name: str = NODE_NAME, **node_options):
                 from train.model_args import ModelChoice, build_detector
 
                 self.detector = build_detector(ModelChoice(ckpt=p["ckpt"] or None, export=p["export"] or None,
-                                                           threshold=float(p["threshold"])))
+                                                           threshold=float(p["threshold"]),
+                                                           flip_average=bool(p["flip_average"])))
             else:
                 self.detector = detector
             self.T_fixed, file_frame = None, None
