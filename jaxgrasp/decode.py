@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from jaxgrasp.grasp import NUM_ANGLE_CLASSES, WIDTH_SCALE, Grasp, class_to_angle, plane
+from jaxgrasp.grasp import NUM_ANGLE_CLASSES, WIDTH_SCALE, Grasp, angle_to_class, class_to_angle, plane
 
 Q_SIGMA = 2.0
 ANGLE_SIGMA = 2.0
@@ -109,6 +109,11 @@ def decode_grasps(q, angle, width_px, max_grasps: int = 1, min_distance: int = 2
     return grasps
 
 
+def _softmax(logits: np.ndarray) -> np.ndarray:
+    e = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    return e / e.sum(axis=-1, keepdims=True)
+
+
 def foreground_probability(logits) -> np.ndarray:
     """1 - softmax(logits)[..., 0] in float64, as sum(exp(l_1..18 - m)) / sum(exp(l - m)) so that it keeps its
     precision where the background's probability is near 1."""
@@ -124,10 +129,11 @@ def grasp_maps(maps: dict, width_scale: float = WIDTH_SCALE) -> tuple[np.ndarray
     in place of cos/sin (the class head), the quality decoded is the classifier's grasp probability
     (`foreground_probability`), smoothed like a quality map; the head's regressed 'quality' map is not read.
     Why: the cross-entropy that trains the classes weighs grasp pixels 40 times (`--grasp-weight`), the
-    quality MSE does not, and on the real crops the class probability put the top-1 grasp on a true rectangle
-    more often (docs/real-crops.md). The angle at each pixel is the centre of the best non-background class
-    (argmax over classes 1..18; ties -> lowest class), not smoothed: a blurred class angle would fall between
-    classes and blur across the +-90 degree wrap. Width is smoothed as in `smooth_maps`.
+    quality MSE does not. On the real crops the class probability put the top-1 grasp on a true rectangle
+    more often on val (+1.6 points over 7 runs), about as often on test (+0.4; docs/real-crops.md). The
+    angle at each pixel is the centre of the best non-background class (argmax over classes 1..18; ties ->
+    lowest class), not smoothed: a blurred class angle would fall between classes and blur across the +-90
+    degree wrap. Width is smoothed as in `smooth_maps`.
     """
     if "width" not in maps:
         raise KeyError(f"decode_maps: maps lack 'width' (have {sorted(maps)})")
@@ -157,8 +163,6 @@ def decode_maps(maps: dict, max_grasps: int = 1, min_distance: int = 20, thresho
 
 def mirrored_classes() -> np.ndarray:
     """Class c -> the class of the mirrored angle (a left-right mirror maps theta to -theta)."""
-    from jaxgrasp.grasp import angle_to_class, class_to_angle
-
     return np.array([0] + [int(angle_to_class(-class_to_angle(c))) for c in range(1, NUM_ANGLE_CLASSES)])
 
 
@@ -168,18 +172,14 @@ def flip_average(maps: dict, mirrored: dict) -> dict:
     classes mirrored). Quality, cos, sin and width are averaged; the class logits become the log of the
     averaged class probabilities, so that a softmax of them is that average. Same keys as `maps`; numpy.
 
-    Why: on the real crops the average placed the top-1 grasp better than either pass (docs/real-crops.md),
-    for twice the forward passes."""
+    Why: on the real crops the average placed the top-1 grasp better (+2.4 points on val, +1.8 on test over
+    7 runs; docs/real-crops.md), for twice the forward passes."""
     out = {}
     for key, value in maps.items():
         a = np.asarray(value, np.float64)
         b = np.asarray(mirrored[key], np.float64)[:, :, ::-1]
         if key == "angle_logits":
-            def probs(logits):
-                e = np.exp(logits - logits.max(axis=-1, keepdims=True))
-                return e / e.sum(axis=-1, keepdims=True)
-
-            out[key] = np.log((probs(a) + probs(b)[..., mirrored_classes()]) / 2)
+            out[key] = np.log((_softmax(a) + _softmax(b)[..., mirrored_classes()]) / 2)
         else:
             out[key] = (a - b) / 2 if key == "sin" else (a + b) / 2
     return out
