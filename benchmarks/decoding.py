@@ -83,6 +83,9 @@ def score_checkpoint(ckpt: pathlib.Path, split: str, split_file: str) -> dict[st
     from jaxgrasp.training.data import dataset_and_split
 
     checkpoint = read_checkpoint(ckpt, "best")
+    if checkpoint.network["options"].get("head", "classification") != "classification":
+        raise SystemExit(f"{ckpt}: a {checkpoint.network['options']['head']} head; the decodings compared here are "
+                         f"the class head's")
     config = config_from_checkpoint(checkpoint.config, split_file=split_file)
     reader, data_split = dataset_and_split(config, say=lambda text: None)
     model = models.build(checkpoint.network["name"], **checkpoint.network["options"])

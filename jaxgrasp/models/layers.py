@@ -148,8 +148,9 @@ def _xla_conv(x: jax.Array, kernel: jax.Array) -> jax.Array:
 def few_channel_conv(x: jax.Array, kernel: jax.Array) -> jax.Array:
     """The bias-free 'same' convolution of NHWC `x` (a few channels) with an HWIO `kernel` of one output, as a
     sum of shifted planes. XLA's CPU convolution is slow for so few channels: CBAM's 7x7 2 -> 1 spatial conv
-    took more time than a Fire module (benchmarks/README.md). The input gradient is the same kind of sum
-    (flipped kernel); the kernel's gradient, a reduction over the whole batch, stays XLA's."""
+    at 128 px, batch 8, took 18 ms forward, 1 ms as shifted planes (benchmarks/README.md). The input gradient
+    is the same kind of sum (flipped kernel); the kernel's gradient, a reduction over the whole batch, stays
+    XLA's."""
     return _shifted_sum([x[..., c] for c in range(x.shape[-1])], kernel[..., 0])[..., None]
 
 
