@@ -117,17 +117,24 @@ def torch_inputs(data: dict, layout: str = "nchw", device: str = "cpu") -> tuple
     return x, targets
 
 
-def torch_step(net, data: dict, grasp_weight: float, layout: str = "nchw", device: str = "cpu", sync=None):
+def torch_step(net, data: dict, grasp_weight: float, layout: str = "nchw", device: str = "cpu", sync=None,
+               bfloat16: bool = False):
     """A blocking one-step call of `net` (train mode; e.g. `torch_net`, or DDP around it) with Adam and
-    `torch_grasp_loss`."""
+    `torch_grasp_loss`. `bfloat16`: the forward under torch's autocast (bfloat16 convolutions, float32
+    weights and optimiser), torch's mixed precision on a CPU with bfloat16 arithmetic."""
+    import contextlib
+
     import torch
 
     x, targets = torch_inputs(data, layout, device)
     opt = torch.optim.Adam(net.parameters(), lr=LR)
+    precision = (lambda: torch.autocast(device, dtype=torch.bfloat16)) if bfloat16 else contextlib.nullcontext
 
     def run():
         opt.zero_grad(set_to_none=True)
-        loss = torch_grasp_loss(net(x), targets, grasp_weight)
+        with precision():
+            outputs = net(x)
+        loss = torch_grasp_loss([o.float() for o in outputs], targets, grasp_weight)
         loss.backward()
         opt.step()
         loss.item()

@@ -98,28 +98,41 @@ def main(argv=None) -> dict:
         print(f"{list(st)[1]} / the network's: {theirs / ours:.2f}x")
 
     data = synthetic_batch(batch, size)
+    own: dict = {}  # the network's own versions, compiled once and timed against each replaced layer
+
+    def compiled(key, swap, make):
+        if swap is None and key in own:
+            return own[key]
+        with swapped(swap):
+            fn = make()  # traced and run once while the swap holds
+        if swap is None:
+            own[key] = fn
+        return fn
+
+    def train_fn(devices):
+        model, loss, _ = recipe_model()
+        run, _, _ = jax_step(model, loss, data, make_mesh(devices), models.random_variables(model, 0))
+        run()
+        return run
+
+    def forward_fn(x):
+        model, _, _ = recipe_model()
+        variables = models.random_variables(model, 0)
+        forward = jax.jit(lambda v, x, model=model: model.apply(v, x, train=False))
+        jax.block_until_ready(forward(variables, x))
+        return lambda f=forward, v=variables, x=x: jax.block_until_ready(f(v, x))
+
     for choice in CHOICES:
         for devices in [n for n in ((1,) if quick else (1, 2)) if n <= len(jax.devices()) and batch % n == 0]:
-            fns = {}
-            for name, swap in _versions(choice).items():
-                with swapped(swap):
-                    model, loss, _ = recipe_model()
-                    run, _, _ = jax_step(model, loss, data, make_mesh(devices), models.random_variables(model, 0))
-                    run()  # traced and run once while the swap holds
-                fns[name] = run
+            fns = {name: compiled(("train", devices), swap, lambda d=devices: train_fn(d))
+                   for name, swap in _versions(choice).items()}
             st = {k: stats_ms(v) for k, v in interleaved(fns, repeats).items()}
             report({"choice": choice, "what": f"train step, {size} px, batch {batch}, {devices} device(s)",
                     "devices": devices, "stats": st})
         for fsize in forward_sizes:
             x = np.asarray(synthetic_batch(1, fsize)["image"])
-            fns = {}
-            for name, swap in _versions(choice).items():
-                with swapped(swap):
-                    model, _, _ = recipe_model()
-                    variables = models.random_variables(model, 0)
-                    forward = jax.jit(lambda v, x, model=model: model.apply(v, x, train=False))
-                    jax.block_until_ready(forward(variables, x))
-                fns[name] = lambda f=forward, v=variables, x=x: jax.block_until_ready(f(v, x))
+            fns = {name: compiled(("forward", fsize), swap, lambda x=x: forward_fn(x))
+                   for name, swap in _versions(choice).items()}
             st = {k: stats_ms(v) for k, v in interleaved(fns, repeats).items()}
             report({"choice": choice, "what": f"forward, {fsize} px, batch 1", "devices": 1, "stats": st})
     return finish(result, "layer_choices", args.out, start)

@@ -7,7 +7,8 @@ Measures images per second of
 
 - the recipe's train step (`_train.py`: TrainConfig's network, class head, conv10 of 32, `grasp_loss` with
   grasp_weight 40; Adam; state from `create_state` on the mesh of `make_mesh`, as `fit` builds them) against
-  the torch mirror's step (same weights, train mode, Adam, the same loss terms) in NCHW and channels_last, batch
+  the torch mirror's step (same weights, train mode, Adam, the same loss terms) in NCHW and channels_last (and
+  channels_last under torch's bfloat16 autocast, shown but not 'best torch': the JAX rows are float32), batch
   8 and 32 at 128, 224 and 300 px, interleaved after warm-up, plus the compile time and each row's peak memory.
   Each (size, batch) row runs in a child process of its own. Like the training entry points, the script starts
   XLA with one host device per core (`jaxgrasp.runtime.configure_cpu`): 'jax' is the mesh `fit` chooses
@@ -40,6 +41,8 @@ from _common import environment, finish, interleaved, print_environment, stats_m
 from jaxgrasp import runtime  # noqa: E402  (imports neither JAX nor torch)
 
 TORCH_LAYOUTS = ("nchw", "channels_last")
+# torch's mixed precision: shown beside the others but not 'best torch', which is at the JAX rows' float32
+BF16_ROW = "torch-channels_last-bf16"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +87,8 @@ def train_timers(network: str | None, batch: int, size: int) -> tuple[dict, floa
         jax_fns[name] = run
     torch_fns = {f"torch-{layout}": torch_step(torch_net(model, variables, layout), data, grasp_weight, layout)
                  for layout in TORCH_LAYOUTS}
+    torch_fns[BF16_ROW] = torch_step(torch_net(model, variables, "channels_last"), data, grasp_weight,
+                                     "channels_last", bfloat16=True)
     return {**jax_fns, **torch_fns}, compile_s, n_dev
 
 
@@ -101,10 +106,12 @@ def summarise(row: dict) -> dict:
     """images/s of each implementation, the best JAX and the best torch one, and their step-time ratio."""
     st, batch = row["stats"], row["batch"]
     row["images_per_s"] = ips = {k: batch / (v["median_ms"] / 1e3) for k, v in st.items()}
-    row["best_torch"] = best_torch = max((k for k in ips if k.startswith("torch")), key=ips.get)
+    row["best_torch"] = best_torch = max((k for k in ips if k.startswith("torch") and k != BF16_ROW), key=ips.get)
     row["best_jax"] = best_jax = max((k for k in ips if k.startswith("jax")), key=ips.get)
     row["ratio_jax_over_best_torch"] = st["jax"]["median_ms"] / st[best_torch]["median_ms"]
     row["ratio_best_jax_over_best_torch"] = st[best_jax]["median_ms"] / st[best_torch]["median_ms"]
+    if BF16_ROW in st:
+        row["ratio_best_jax_over_torch_bf16"] = st[best_jax]["median_ms"] / st[BF16_ROW]["median_ms"]
     return row
 
 

@@ -118,6 +118,10 @@ def test_train_throughput_quick(tmp_path):
     assert row["best_jax"] == max((k for k in ips if k.startswith("jax")), key=ips.get)
     assert row["ratio_best_jax_over_best_torch"] == pytest.approx(
         row["stats"][row["best_jax"]]["median_ms"] / row["stats"][row["best_torch"]]["median_ms"])
+    # torch's mixed precision is timed beside the float32 rows but is never the float32 comparison's 'best torch'
+    assert row["best_torch"] in IMPLS | {"torch-ddp-2-processes"}
+    assert row["ratio_best_jax_over_torch_bf16"] == pytest.approx(
+        row["stats"][row["best_jax"]]["median_ms"] / row["stats"]["torch-channels_last-bf16"]["median_ms"])
     assert [p["workers"] for p in r["pipeline"]] == [0, 1, 2]
     for p in r["pipeline"]:  # data-bound exactly when the loader delivers fewer images/s than the best JAX step
         assert p["images_per_s"] > 0 and p["input_size"] == row["size"]

@@ -197,22 +197,19 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("dtype, gap", [("float32", 5e-3), ("float64", 1e-10)])
-def test_four_device_step_equals_single_device(synthetic_root, dtype, gap):
+def test_four_device_step_equals_single_device(synthetic_root):
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu",
-           "JAX_ENABLE_X64": "1" if dtype == "float64" else "0"}
-    proc = subprocess.run([sys.executable, "-c", MULTI_DEVICE_SCRIPT, str(synthetic_root), dtype], env=env, cwd=REPO,
-                          capture_output=True, text=True, timeout=600)
+           "JAX_ENABLE_X64": "1"}
+    proc = subprocess.run([sys.executable, "-c", MULTI_DEVICE_SCRIPT, str(synthetic_root), "float64"], env=env,
+                          cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["loss1"] == pytest.approx(result["loss4"], rel=1e-5)
     assert result["update_norm"] > 1e-2  # the step did move the parameters (and the batch statistics)
-    # One step, so float reassociation stays at its own size; later steps amplify it. In float32 measured 6e-6
-    # to 2e-4 with XLA's convolutions, 1.7e-3 since CBAM's spatial conv is a sum of 98 shifted planes
-    # (BatchNorm variances are E[x^2] - E[x]^2, which magnifies reordered sums). In float64 it is 2e-14: the
-    # sharded program is the single-device one, and a real difference (a per-device statistic, a gradient
-    # routed elsewhere) would show far above that.
-    assert result["relative_update_gap"] < gap
+    # In float64, so that rounding cannot hide a gap: measured 2e-14. A real difference (a per-device
+    # statistic, a gradient routed elsewhere) shows far above that; float32 rounding alone gives 1.7e-3 here
+    # (the script's "float32" argument), too loose to tell the two apart.
+    assert result["relative_update_gap"] < 1e-10
 
 
 def test_evaluate_command_scores_a_checkpoint_and_draws_it(full_run, tmp_path, capsys):
