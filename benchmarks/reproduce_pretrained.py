@@ -23,16 +23,18 @@ MODEL = "cbam-aspp-squeezenet-cornell-rgb"
 QUICK = dict(epochs=1, batches_per_epoch=2, val_batches=2, input_size=64)
 
 
-def run_seed(seed: int, out: pathlib.Path, quick: bool) -> dict:
+def run_seed(seed: int, out: pathlib.Path, quick: bool, dataset_path: str | None = None) -> dict:
     """The last epoch's metrics of one recipe run (trained now, or read from a finished earlier one)."""
     name = f"seed{seed}.ckpt"
-    metrics_file = out / f"{name}.logs" / "metrics.jsonl"
     from jaxgrasp.training.config import TrainConfig
     from jaxgrasp.training.recipes import RECIPES
 
     values = dict(RECIPES["cornell-crops"], recipe="cornell-crops", seed=seed, outdir=str(out), ckpt_name=name,
                   progress=False, **(QUICK if quick else {}))
+    if dataset_path:
+        values["dataset_path"] = dataset_path
     config = TrainConfig(**values).validate()
+    metrics_file = config.log_dir / "metrics.jsonl"  # where the run writes it (seedS.logs)
     if metrics_file.is_file():
         rows = [json.loads(line) for line in metrics_file.read_text().splitlines() if line.strip()]
         if len(rows) == config.epochs:  # scored again, so that a decoder change since the run shows
@@ -61,13 +63,14 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="training seeds (default: 0 1)")
     p.add_argument("--out", default=None, help="runs folder (default: checkpoints/reproduce[-quick])")
     p.add_argument("--quick", action="store_true", help="2 steps at 64 px: checks the path, not the figure")
+    p.add_argument("--dataset-path", default=None, help="the crops (default: the recipe's, ../shared/...)")
     args = p.parse_args(argv)
     from jaxgrasp import pretrained
 
     figure = pretrained.get(MODEL).accuracy["val_top1"]
     out = pathlib.Path(args.out or ("checkpoints/reproduce-quick" if args.quick else "checkpoints/reproduce"))
     out = out.absolute()
-    rows = {seed: run_seed(seed, out, args.quick) for seed in args.seeds}
+    rows = {seed: run_seed(seed, out, args.quick, args.dataset_path) for seed in args.seeds}
     print(f"\n{MODEL}: recipe cornell-crops, {'QUICK (meaningless figures), ' if args.quick else ''}"
           f"by-source validation top-1 of the last step")
     print("| seed | top-1 | top-5 | angle right | place right |\n|---|---|---|---|---|")

@@ -202,3 +202,26 @@ def test_a_recipe_replaces_defaults_and_flags_still_win():
     assert config.split_by == "object"  # by source photograph
     with pytest.raises(SystemExit):
         parse_with_recipe(parser, ["--recipe", "nope"])
+
+
+def test_reproduce_trains_a_seed_once_then_scores_it_again(real_data, tmp_path, capsys):
+    """benchmarks.reproduce_pretrained --quick: a seed is trained once; run again, the finished seed is scored
+    again with today's decoder (its whole validation split), not retrained (until 2026-12-21 it looked for its
+    metrics in the wrong folder and trained again); the verdict is the 2-sd rule."""
+    from benchmarks import reproduce_pretrained as rp
+
+    args = ["--quick", "--seeds", "0", "--out", str(tmp_path), "--dataset-path",
+            str(real_data / "cornell-crops-train")]
+    assert rp.main(args) == 0
+    trained = json.loads((tmp_path / "reproduce.json").read_text())["seeds"]["0"]
+    rows = (tmp_path / "seed0.logs" / "metrics.jsonl").read_text()
+    assert trained["val_accuracy"] == json.loads(rows.splitlines()[-1])["val_accuracy"]
+    capsys.readouterr()
+    assert rp.main(args) == 0
+    assert "seed 0: finished earlier" in capsys.readouterr().out
+    assert (tmp_path / "seed0.logs" / "metrics.jsonl").read_text() == rows  # not trained again
+    rescored = json.loads((tmp_path / "reproduce.json").read_text())["seeds"]["0"]
+    assert rescored["samples"] > 16  # the whole validation split, not the 2 batches the quick run validated on
+    assert 0.0 <= rescored["val_accuracy"] <= 1.0
+    assert rp.verdict(0.86, [0.84, 0.80])[0] and not rp.verdict(0.95, [0.84, 0.83])[0]
+    assert "within the seeds' range widened by 2 sd [0.743, 0.897]" in rp.verdict(0.86, [0.84, 0.80])[1]
