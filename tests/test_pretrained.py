@@ -221,7 +221,8 @@ def test_reproduce_trains_a_seed_once_then_scores_it_again(real_data, tmp_path, 
     assert "seed 0: finished earlier" in capsys.readouterr().out
     assert (tmp_path / "seed0.logs" / "metrics.jsonl").read_text() == rows  # not trained again
     rescored = json.loads((tmp_path / "reproduce.json").read_text())["seeds"]["0"]
-    assert rescored["samples"] > 16  # the whole validation split, not the 2 batches the quick run validated on
+    # the whole by-source validation split (118 sources x 4 crops), not the 2 batches the quick run validated on
+    assert rescored["samples"] == 472 and rescored["split"] == "val"
     assert 0.0 <= rescored["val_accuracy"] <= 1.0
     assert rp.verdict(0.86, [0.84, 0.80])[0] and not rp.verdict(0.95, [0.84, 0.83])[0]
     assert "within the seeds' range widened by 2 sd [0.743, 0.897]" in rp.verdict(0.86, [0.84, 0.80])[1]
