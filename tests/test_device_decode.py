@@ -71,6 +71,33 @@ def assert_same_grasps(maps, max_grasps, min_distance, precision="float64", **kw
     return total
 
 
+def assert_float32_follows_the_rule(maps, max_grasps, min_distance, tol=1e-6):
+    """float32 device grasps against the float64 host where a near tie may go either way (one float32 step of
+    the smoothing sums decides it): per image as many grasps, each at a window maximum of the host's smoothed
+    quality and as high as the host's grasp of that rank (both within `tol`), with the host's values at the
+    device's pixel. Returns how many grasps were compared and how many sat on another pixel than the host's."""
+    from jaxgrasp.decode import grasp_maps
+
+    device = decode_batch(maps, max_grasps=max_grasps, min_distance=min_distance, precision="float32")
+    total = moved = 0
+    for i, got in enumerate(device):
+        one = {k: np.asarray(v[i]) for k, v in maps.items()}
+        want = decode_maps(one, max_grasps=max_grasps, min_distance=min_distance)
+        q, angle, width = grasp_maps(one)
+        assert len(got) == len(want), f"image {i}"
+        for g, r in zip(got, want):
+            y, x = int(g.y), int(g.x)
+            window = q[max(y - min_distance, 0):y + min_distance + 1, max(x - min_distance, 0):x + min_distance + 1]
+            assert q[y, x] >= window.max() - tol, f"image {i}: ({y}, {x}) is not a peak"
+            assert q[y, x] == pytest.approx(r.quality, abs=tol), f"image {i}: ({y}, {x}) against {(r.y, r.x)}"
+            assert g.quality == pytest.approx(min(q[y, x], 1.0), abs=tol)
+            assert g.width == pytest.approx(width[y, x], rel=1e-5, abs=1e-5)
+            assert abs((g.angle - angle[y, x] + math.pi / 2) % math.pi - math.pi / 2) < 1e-5
+            moved += (g.x, g.y) != (r.x, r.y)
+        total += len(want)
+    return total, moved
+
+
 def test_smoothing_matches_scipy_nearest_truncate4():
     rng = np.random.default_rng(0)
     for shape in ((2, 40, 52), (1, 5, 7)):  # the second is smaller than the sigma-2 kernel (17 taps)
@@ -178,7 +205,9 @@ def test_random_network_maps_decode_like_the_host(head):
         np.testing.assert_allclose(foreground_probability(logits), fg, rtol=1e-4)
     assert assert_same_grasps(maps, 5, 5) > 6
     assert assert_same_grasps(maps, 5, 20) > 3
-    assert assert_same_grasps(maps, 5, 5, "float32") > 6
+    # float32: the rule, not the pixels (a blocky map has near ties that one float32 step decides)
+    total, moved = assert_float32_follows_the_rule(maps, 5, 5)
+    assert total > 6 and moved <= total // 4
 
 
 def test_fixed_shapes_and_valid_mask():
@@ -197,7 +226,12 @@ def test_fixed_shapes_and_valid_mask():
 def test_near_ties_follow_the_tie_rule_in_every_precision():
     """A rotated rectangle's smoothed top: (63, 75) and (64, 74) are equal in exact arithmetic (their float64
     values differ by rounding, and differently on different CPUs) and (62, 76) is 4.5e-9 below them. All three
-    round to one quality key, so the tie goes to the lowest row, on the host and the device, in either precision."""
+    round to one quality key, so in float64 the tie goes to the lowest row, on the host and the device.
+
+    In float32 one step at ~1 is the tie quantum itself and the three values sit within a fraction of a step of
+    a rounding midpoint, so which of them is highest depends on the summation order (XLA and scipy differ by
+    one step): there only the rule is pinned, the pick is one of the tied pixels. The second peak is ~70 float32
+    steps above its neighbours and is pinned in both."""
     from jaxgrasp.decode import TIE_QUANTUM, grasp_maps, quality_key
 
     maps = {k: v[3:4] for k, v in rendered_maps(3).items() if k in REGRESSION_KEYS}
@@ -209,8 +243,9 @@ def test_near_ties_follow_the_tie_rule_in_every_precision():
     (want,) = [decode_maps(one, max_grasps=2, min_distance=5)]
     (exact,) = decode_batch(maps, 2, 5)
     (fast,) = decode_batch(maps, 2, 5, precision="float32")
-    assert ([(g.y, g.x) for g in want] == [(g.y, g.x) for g in exact] == [(g.y, g.x) for g in fast]
-            == [(62, 76), (76, 70)])
+    assert [(g.y, g.x) for g in want] == [(g.y, g.x) for g in exact] == [(62, 76), (76, 70)]
+    assert len(fast) == 2 and (fast[0].y, fast[0].x) in top and (fast[1].y, fast[1].x) == (76, 70)
+    assert fast[0].quality == pytest.approx(exact[0].quality, abs=4 * TIE_QUANTUM)
     assert decode_device(maps, 2, 5)["quality"].dtype == jnp.float64
     assert decode_device(maps, 2, 5, precision="float32")["quality"].dtype == jnp.float32
     assert jnp.zeros(1).dtype == jnp.float32  # the x64 context does not leak
