@@ -9,6 +9,10 @@ deprojected into the camera's optical frame (metres; with --base-from-camera, in
 grasps are drawn in a window where a display exists ('q' or Ctrl-C stops), else (or with --out) written to
 DIR as PNGs plus grasps.jsonl (one line per frame). Frames per second are printed once a second.
 
+--save DIR keeps frames as an unlabelled data set for `python -m train.label DIR` (`jaxgrasp.capture`):
+with a window, the frames you keep with 's' (or --save-every N / --save-interval S); without one, every
+frame unless a policy flag says otherwise.
+
 --camera software streams frames through librealsense's software device (the same syncer, align and
 frame code as a camera, without one): the --depth/--rgb files, or synthetic scenes, with known intrinsics
 and depth scale (--software-fx ... --software-depth-scale).
@@ -24,7 +28,7 @@ import pathlib
 import sys
 import time
 
-from train.model_args import add_model_arguments, build_detector, model_choice
+from jaxgrasp.commands.model_args import add_model_arguments, build_detector, model_choice
 
 WINDOW = "jaxgrasp live"
 
@@ -50,6 +54,9 @@ class LiveConfig:
     software_cx: float | None = None
     software_cy: float | None = None
     software_depth_scale: float = 0.00025
+    save: str | None = None
+    save_every: int = 0
+    save_interval: float = 0.0
 
 
 def parse_args(argv=None):
@@ -75,6 +82,9 @@ def parse_args(argv=None):
                    help="JSON of T_base_camera (as train.ros_bag): positions printed in the base frame")
     p.add_argument("--display", choices=("auto", "yes", "no"), default=d.display,
                    help="a window (needs a display and an OpenCV with GUI support; default: %(default)s)")
+    from jaxgrasp.capture import add_save_arguments
+
+    add_save_arguments(p, clock="wall clock")
     sw = p.add_argument_group("software camera")
     sw.add_argument("--depth", default=d.depth, help="depth file it streams (as train.predict; default: synthetic)")
     sw.add_argument("--rgb", default=d.rgb, help="RGB file it streams (default: synthetic, or grey from the depth)")
@@ -151,8 +161,9 @@ def frame_record(k: int, frame, located) -> dict:
 
 
 def run(cfg: LiveConfig, detector, camera, *, show: bool, out: pathlib.Path | None, T=None, base_frame=None,
-        log=print) -> dict:
-    """The loop: read, locate, draw, show or write; returns counts. Ctrl-C (KeyboardInterrupt) ends it."""
+        log=print, capture=None) -> dict:
+    """The loop: read, locate, draw, show or write, keep frames for `capture` (a `CaptureWriter`); returns
+    counts. Ctrl-C (KeyboardInterrupt) ends it."""
     import cv2
 
     from jaxgrasp.camera_grasps import locate_grasps
@@ -170,6 +181,8 @@ def run(cfg: LiveConfig, detector, camera, *, show: bool, out: pathlib.Path | No
             t0 = time.perf_counter()
             located = locate_grasps(detector, frame, T_base_camera=T, base_frame=base_frame, max_grasps=cfg.max_grasps)
             busy += time.perf_counter() - t0
+            if capture is not None:
+                capture.offer(frame, time.monotonic())
             frames += 1
             grasps += len(located.poses)
             drawn = draw_detection(frame.rgb, located.detection)
@@ -179,9 +192,12 @@ def run(cfg: LiveConfig, detector, camera, *, show: bool, out: pathlib.Path | No
                     write_rgb(out / f"frame_{frames - 1:06d}.png", drawn)
             if show:
                 cv2.imshow(WINDOW, cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
-                if cv2.waitKey(1) & 0xFF in (ord("q"), 27):
+                key = cv2.waitKey(1) & 0xFF
+                if key in (ord("q"), 27):
                     stopped = "'q'"
                     break
+                if key == ord("s") and capture is not None:
+                    log(f"live: kept {capture.save(frame)}")
             now = time.monotonic()
             if now - last >= 1.0 or frames == 1 or frames == limit:
                 best = located.poses[0] if located.poses else None
@@ -204,7 +220,8 @@ def run(cfg: LiveConfig, detector, camera, *, show: bool, out: pathlib.Path | No
             cv2.destroyAllWindows()
     seconds = time.monotonic() - started
     return {"frames": frames, "grasps": grasps, "seconds": seconds, "fps": frames / max(seconds, 1e-9),
-            "detection_ms": 1000 * busy / max(frames, 1), "stopped": stopped}
+            "detection_ms": 1000 * busy / max(frames, 1), "stopped": stopped,
+            "saved": [] if capture is None else list(capture.saved)}
 
 
 def main(argv=None) -> int:
@@ -222,6 +239,9 @@ def main(argv=None) -> int:
         out = pathlib.Path(cfg.out) if cfg.out else (None if show else pathlib.Path("checkpoints/live"))
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
+        from jaxgrasp.capture import next_number, writer_from_args
+
+        capture = writer_from_args(cfg.save, cfg.save_every, cfg.save_interval, default_every=0 if show else 1)
         camera, what = open_camera(cfg)
     except (ValueError, OSError, ImportError, RuntimeError) as exc:
         print(f"live: error: {exc}", file=sys.stderr)
@@ -232,13 +252,20 @@ def main(argv=None) -> int:
                                                         f" (depth scale {camera.depth_scale} m)"))
     print(("showing the grasps in a window ('q' or Ctrl-C stops)" if show else "no display: ")
           + (f"{' and ' if show else ''}writing PNGs and grasps.jsonl to {out}" if out is not None else ""))
+    if capture is not None:
+        print(f"keeping {capture.policy}" + (" ('s' in the window)" if show and not capture.every
+                                             and not capture.interval_s else "") + f" in {capture.folder}, "
+              f"from pcd{next_number(capture.folder):04d} on")
     try:
-        result = run(cfg, detector, camera, show=show, out=out, T=T, base_frame=base_frame)
+        result = run(cfg, detector, camera, show=show, out=out, T=T, base_frame=base_frame, capture=capture)
     except (ValueError, RuntimeError) as exc:
         print(f"live: error: {exc}", file=sys.stderr)
         return 2
     print(f"live: stopped ({result['stopped']}) after {result['frames']} frames, {result['grasps']} grasps, "
           f"{result['fps']:.1f} frames/s (detection {result['detection_ms']:.0f} ms a frame)")
+    if capture is not None:
+        print(f"live: kept {len(result['saved'])} frames in {capture.folder}; label them with "
+              f"python -m train.label {capture.folder}")
     return 0
 
 

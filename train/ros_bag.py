@@ -13,6 +13,9 @@ frame, or in the base frame with --base-from-camera. The input topics are copied
 Prints one summary line (frames, grasps, frames per second). The ROS 2 node (jaxgrasp/ros/node.py) runs
 the same per-frame step on live topics.
 
+--save DIR keeps the paired frames (every one, or --save-every N / --save-interval S in the bag's stamps) as
+an unlabelled data set for `python -m train.label DIR` (`jaxgrasp.capture`).
+
 Without --bag a camera bag is written first (--demo-bag), from --depth/--rgb files or from synthetic
 scenes, with a camera info of typical D435 intrinsics (demo values, not a calibration).
 """
@@ -24,7 +27,7 @@ import dataclasses
 import pathlib
 import sys
 
-from train.model_args import add_model_arguments, build_detector, model_choice
+from jaxgrasp.commands.model_args import add_model_arguments, build_detector, model_choice
 
 DEMO_DIR = pathlib.Path("checkpoints/ros_demo")
 
@@ -49,6 +52,9 @@ class RosBagConfig:
     depth_scale: float | None = None
     demo_bag: str = str(DEMO_DIR / "camera")
     demo_frames: int = 3
+    save: str | None = None
+    save_every: int = 0
+    save_interval: float = 0.0
 
 
 def parser() -> argparse.ArgumentParser:
@@ -82,6 +88,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--png", default=d.png, help="folder for PNGs of the markers projected into the colour image, "
                                                 "one per frame (demo default: checkpoints/ros_demo/png)")
     p.add_argument("--overwrite", action="store_true", help="replace --out (and the demo bag) if they exist")
+    from jaxgrasp.capture import add_save_arguments
+
+    add_save_arguments(p, clock="the depth images' header stamps")
     demo = p.add_argument_group("demo bag (without --bag)")
     demo.add_argument("--depth", default=d.depth, help="depth file of the demo bag's one frame (as train.predict)")
     demo.add_argument("--rgb", default=d.rgb, help="RGB file of the demo bag's one frame")
@@ -163,7 +172,11 @@ def main(argv=None) -> int:
             print(f"no --bag: wrote the demo camera bag {bag} from {what}: {topics.depth} (16UC1 mm), "
                   f"{topics.rgb} (rgb8), {topics.info} (typical D435 intrinsics fx={K.fx:.0f}, demo values)")
         out = out or str(pathlib.Path(bag).with_name(pathlib.Path(bag).name.split(".")[0] + "_grasps"))
-        on_frame = _png_writer(png, T) if png else None
+        from jaxgrasp.capture import writer_from_args
+
+        capture = writer_from_args(cfg.save, cfg.save_every, cfg.save_interval, default_every=1)
+        callbacks = [f for f in (_png_writer(png, T) if png else None, _capture(capture) if capture else None) if f]
+        on_frame = (lambda k, result: [f(k, result) for f in callbacks]) if callbacks else None
         summary = detect_in_bag(bag, out, detector, topics, settings, T_base_camera=T, storage=cfg.storage,
                                 copy_inputs=not cfg.grasps_only, sync_tolerance_s=cfg.sync_tolerance,
                                 overwrite=cfg.overwrite or (cfg.bag is None and cfg.out is None), on_frame=on_frame)
@@ -179,7 +192,15 @@ def main(argv=None) -> int:
     print(summary.line())
     if png:
         print(f"markers drawn into {png}/frame_*.markers.png")
+    if capture is not None:
+        print(f"kept {len(capture.saved)} frames ({capture.policy}) in {capture.folder}; label them with "
+              f"python -m train.label {capture.folder}")
     return 0
+
+
+def _capture(writer):
+    """on_frame callback: offer each frame to the CaptureWriter, timed by its header stamp."""
+    return lambda k, result: writer.offer(result.frame, result.frame.stamp_ns * 1e-9)
 
 
 def _png_writer(folder, T_base_camera):
