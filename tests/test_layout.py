@@ -1,5 +1,5 @@
-"""The shape of the code base itself: no import loop in jaxgrasp/, and no module over 400 lines (the robot side
-without JAX: tests/test_robot_pc.py)."""
+"""The shape of the code base itself: no import loop in jaxgrasp/, no module over 400 lines, and the library never
+importing the clone's `train` shims (the robot side without JAX: tests/test_robot_pc.py)."""
 
 import ast
 import pathlib
@@ -93,6 +93,41 @@ def test_no_module_over_400_lines():
     long = {str(p.relative_to(REPO)): n for p in _modules().values()
             if (n := len(p.read_text().splitlines())) > MAX_LINES}
     assert long == {}
+
+
+def imports_of_train(source: str) -> list[str]:
+    """What a module's source takes from the top-level `train` package: import statements anywhere in the
+    file, and importlib.import_module / runpy.run_module / __import__ calls with a literal module name."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            found.append(node.module)
+        elif (isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant)
+              and isinstance(node.args[0].value, str)
+              and getattr(node.func, "attr", getattr(node.func, "id", None)) in ("import_module", "run_module",
+                                                                                  "__import__")):
+            found.append(node.args[0].value)
+    return [name for name in found if name == "train" or name.startswith("train.")]
+
+
+def test_the_train_import_finder_finds_each_form():
+    code = ("import os\nimport train.predict\ndef f():\n    from train.model_args import x\n"
+            "    importlib.import_module('train.live')\n    runpy.run_module('train.export')\n"
+            "from training import y\nimport jaxgrasp.training\n")
+    assert imports_of_train(code) == ["train.predict", "train.model_args", "train.live", "train.export"]
+
+
+def test_the_library_never_imports_train():
+    """An installed wheel has no `train` (pyproject installs jaxgrasp* only): every command lives in
+    jaxgrasp/commands, and train/*.py are shims of them."""
+    used = {str(p.relative_to(REPO)): names for p in _modules().values() if (names := imports_of_train(p.read_text()))}
+    assert used == {}
+    tomllib = __import__("pytest").importorskip("tomllib")  # Python 3.11+
+    pyproject = tomllib.loads((REPO / "pyproject.toml").read_text())
+    assert pyproject["tool"]["setuptools"]["packages"]["find"]["include"] == ["jaxgrasp*"]
+    assert pyproject["project"]["scripts"]["jaxgrasp"] == "jaxgrasp.commands:main"
 
 
 # The robot side without JAX: tests/test_robot_pc.py (every robot module and command, the stack hidden).

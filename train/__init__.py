@@ -1,1 +1,2 @@
-"""Thin command-line entry points: parse flags, build a frozen config, call the library, report."""
+"""`python -m train.COMMAND` from a clone: shims of the commands in jaxgrasp/commands/ (the `jaxgrasp` console
+script of an install). Nothing in jaxgrasp imports this package."""

@@ -60,7 +60,7 @@ def make_node(detector=None, *, node_name: str = NODE_NAME, **node_options):
             rgb = p["rgb_topic"] if p["rgb_topic"] not in ("", "none") else None
             self.topics = Topics(depth=p["depth_topic"], rgb=rgb, info=p["info_topic"] or None)
             if detector is None:
-                from train.model_args import ModelChoice, build_detector
+                from jaxgrasp.commands.model_args import ModelChoice, build_detector
 
                 self.detector = build_detector(ModelChoice(ckpt=p["ckpt"] or None, export=p["export"] or None,
                                                            threshold=float(p["threshold"]),

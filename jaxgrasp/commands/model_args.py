@@ -1,0 +1,100 @@
+"""The model flags that the robot-side commands share (`train.ros_bag`, `train.live`), and the one helper
+that builds their `GraspDetector`.
+
+    add_model_arguments(parser)                # --ckpt DIR | --export FILE | --pretrained NAME, --threshold,
+                                               # --flip-average
+    detector = build_detector(model_choice(args))
+
+One source at a time: an export of `train.export` (torch, TorchScript or ONNX: runs without JAX), a
+checkpoint directory (runs the JAX model; the default, `checkpoints/cornell.ckpt`, when none is given) or a
+model shipped in the package (`jaxgrasp.pretrained`; runs with JAX; `--ckpt pretrained:NAME` is the same).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import pathlib
+
+from jaxgrasp.pretrained import findable, names, reference
+
+DEFAULT_CKPT = "checkpoints/cornell.ckpt"
+SOURCES = {
+    "ckpt": "checkpoint directory, run with JAX (pip install 'jaxgrasp[train]'; default: %s)" % DEFAULT_CKPT,
+    "export": "an export of python -m train.export (.safetensors / .torchscript.pt / .onnx), run without JAX",
+    "pretrained": "a model shipped with the package, run with JAX: %s" % ", ".join(names()),
+}
+DEFAULT_THRESHOLD = 0.2  # GraspDetector's: GG-CNN's smoothed-quality floor of a peak
+TRAINING_STACK = ("jax", "jaxlib", "flax", "optax", "orbax", "grain")
+
+
+class ModelError(ValueError):
+    """A model that cannot be loaded as asked; the text says what to do instead."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelChoice:
+    ckpt: str | None = None
+    export: str | None = None
+    pretrained: str | None = None
+    threshold: float = DEFAULT_THRESHOLD
+    flip_average: bool = False
+
+    @property
+    def source(self) -> tuple[str, str]:
+        """(kind, value) of the chosen source; the default checkpoint when none was given."""
+        given = [(k, getattr(self, k)) for k in SOURCES if getattr(self, k) is not None]
+        if len(given) > 1:
+            raise ModelError(f"choose one model source, got {' and '.join('--' + k for k, _ in given)}")
+        return given[0] if given else ("ckpt", DEFAULT_CKPT)
+
+    @property
+    def path(self) -> pathlib.Path:
+        return pathlib.Path(self.source[1])
+
+
+def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """--ckpt / --export / --pretrained (mutually exclusive), --threshold and --flip-average."""
+    group = parser.add_argument_group("model (one of)")
+    exclusive = group.add_mutually_exclusive_group()
+    for name, help_text in SOURCES.items():
+        exclusive.add_argument(f"--{name}", default=None, help=help_text)
+    group.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
+                       help="smoothed-quality floor of a grasp (default: %(default)s; --threshold=-inf keeps every "
+                            "peak)")
+    group.add_argument("--flip-average", action="store_true",
+                       help="decode the average of the frame's maps and its mirror image's: two forward passes, "
+                            "better placed grasps on the real crops (docs/real-crops.md)")
+
+
+def model_choice(args: argparse.Namespace) -> ModelChoice:
+    return ModelChoice(**{k: getattr(args, k) for k in SOURCES}, threshold=args.threshold,
+                       flip_average=args.flip_average)
+
+
+def build_detector(choice: ModelChoice, **settings):
+    """The GraspDetector of a model choice (settings: GraspDetector fields such as min_distance)."""
+    from jaxgrasp.detect import GraspDetector
+
+    kind, value = choice.source
+    settings = dict(settings, threshold=choice.threshold, flip_average=choice.flip_average)
+    if kind == "pretrained":
+        kind, value = "ckpt", reference(value)
+    if kind == "export":
+        if not pathlib.Path(value).is_file():
+            raise ModelError(f"{value}: no such export file; write one with python -m train.export --ckpt DIR "
+                             f"--format onnx (or torch / torchscript)")
+        return GraspDetector.from_export(value, **settings)
+    if kind == "ckpt":
+        if not findable(value):
+            raise ModelError(f"{value}: no such checkpoint directory. Train one with `python -m train.pretrain` "
+                             f"(writes {DEFAULT_CKPT}), or pass --ckpt DIR or --export FILE")
+        try:
+            return GraspDetector.from_checkpoint(value, **settings)
+        except ModuleNotFoundError as exc:
+            if (exc.name or "").split(".")[0] not in TRAINING_STACK:
+                raise
+            raise ModelError(f"--ckpt {value} runs the JAX model, and this install has no {exc.name} (a robot-PC "
+                             f"install): pass --export FILE (python -m train.export on a training machine), or "
+                             f"pip install 'jaxgrasp[train]'") from None
+    raise ModelError(f"unknown model source {kind!r}")  # pragma: no cover - SOURCES and this function agree
