@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# CI, robot PC (README "A robot PC without JAX"): a fresh virtual environment with the documented robot
+# CI, robot PC (docs/install.md, "A robot PC without JAX"): a fresh virtual environment with the documented robot
 # install only (no JAX, no torch), in which train.predict, train.ros_bag and train.live (librealsense's
 # software device) run an ONNX export on a real Cornell frame. The export is made first with the active
 # (main) environment: the authors' SqueezeNet weights, imported and exported at their 300-px input.
@@ -23,7 +23,7 @@ start=$SECONDS
 python -m train.import_torch --state-dict "$WEIGHTS" --out "$WORK/authors.ckpt" > /dev/null
 python -m train.export --ckpt "$WORK/authors.ckpt" --format onnx --out "$WORK/authors.onnx" | grep parity
 
-# 2. The robot PC: the README's robot install, nothing else.
+# 2. The robot PC: the documented robot install (docs/install.md), nothing else.
 python3 -m venv "$WORK/robot"
 ROBOT=$WORK/robot/bin/python
 $ROBOT -m pip install -q --upgrade pip

@@ -50,7 +50,7 @@ from jaxgrasp.grasp import WIDTH_SCALE
 WEIGHT_SUFFIXES = {".safetensors": "safetensors", ".pt": "pt", ".pth": "pt"}
 TOLERANCE = 1e-4
 
-# The three lines that load a 'torch' export without JAX (README "On a robot"); {sidecar}/{weights} are paths.
+# The three lines that load a 'torch' export without JAX (docs/robot.md); {sidecar}/{weights} are paths.
 TORCH_SNIPPET = """\
 import json; from safetensors.torch import load_file; from jaxgrasp.torch.networks import from_config
 net = from_config(json.load(open("{sidecar}"))).eval()

@@ -24,8 +24,8 @@ def test_base_dependencies_are_the_robot_side_minimum():
     assert {"jax", "flax", "optax", "orbax-checkpoint", "grain"} <= extras["train"]
     assert extras["onnxruntime"] == {"onnxruntime"} and extras["ros"] == {"rosbags"}
     assert extras["realsense"] == {"pyrealsense2"}
-    readme = (REPO / "README.md").read_text()
-    assert "pip install '.[onnxruntime,ros,realsense]'" in readme  # the robot PC's one command
+    install = (REPO / "docs" / "install.md").read_text()  # the docs site's install page (README links to it)
+    assert "pip install '.[onnxruntime,ros,realsense]'" in install  # the robot PC's one command
     assert ".ci/robot_pc.sh" in (REPO / ".ci" / "run").read_text()
 
 
