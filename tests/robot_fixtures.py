@@ -20,17 +20,23 @@ ALL_PEAKS = dict(threshold=-math.inf)  # a random net's quality sits near 0: dec
 
 
 @functools.lru_cache(maxsize=None)
-def tiny_export() -> pathlib.Path:
-    """A torch export (safetensors + sidecar) of tests/tiny_nets.py's squeezenet at 64 px (200-px crop), the
-    net test_detect exports too (so the XLA cache shares its compile)."""
-    from jaxgrasp import export
+def _tiny_checkpoint() -> pathlib.Path:
     from jaxgrasp.checkpoint import save_variables
     from tiny_nets import NETWORK, tiny_variables
 
     directory = pathlib.Path(tempfile.mkdtemp(prefix="jaxgrasp-robot-"))
     atexit.register(shutil.rmtree, directory, True)
     save_variables(directory / "tiny.ckpt", tiny_variables(), NETWORK, config=CONFIG)
-    return export.export_checkpoint(directory / "tiny.ckpt", "torch").path
+    return directory / "tiny.ckpt"
+
+
+@functools.lru_cache(maxsize=None)
+def tiny_export(fmt: str = "torch") -> pathlib.Path:
+    """An export in `fmt` (default torch: safetensors + sidecar) of tests/tiny_nets.py's squeezenet at 64 px
+    (200-px crop), the net test_detect exports too (so the XLA cache shares its compile)."""
+    from jaxgrasp import export
+
+    return export.export_checkpoint(_tiny_checkpoint(), fmt).path
 
 
 def camera_frames(count: int = 2):

@@ -6,9 +6,10 @@ import json
 import pathlib
 
 import pytest
+from needs import absent
 from robot_fixtures import REPO, camera_frames, tiny_export
 
-from without_jax import HIDDEN, run_without_jax
+from without_jax import HIDDEN, TORCH, run_without_jax
 
 ROBOT_MODULES = ["jaxgrasp.detect", "jaxgrasp.frames", "jaxgrasp.decode", "jaxgrasp.export_runtime", "jaxgrasp.robot",
                  "jaxgrasp.camera_grasps", "jaxgrasp.ros", "jaxgrasp.ros.bag", "jaxgrasp.ros.node",
@@ -30,12 +31,17 @@ def test_base_dependencies_are_the_robot_side_minimum():
 
 
 def test_robot_side_runs_with_the_training_stack_hidden(tmp_path):
+    """An ONNX-only robot PC: JAX and its stack, torch and safetensors all refused at import. Every robot-side
+    module imports and the commands run on an ONNX export without even trying one of them (a caught import
+    counts too); only `ros_bag --ckpt` reaches for JAX, and says which install it needs."""
     pytest.importorskip("rosbags")
+    pytest.importorskip("onnxruntime")
     frames, _ = camera_frames(1)
     import numpy as np
 
     np.save(tmp_path / "depth.npy", frames[0][0])
-    export = tiny_export()
+    export = tiny_export("onnx")
+    assert export.suffix == ".onnx"
     code = f"""
 import importlib, json
 for name in {ROBOT_MODULES!r}:
@@ -46,24 +52,33 @@ rc["predict"] = predict.main(["--export", {str(export)!r}, "--depth", {str(tmp_p
                               "--out", {str(tmp_path / 'predict')!r}])
 rc["ros_bag"] = ros_bag.main(["--export", {str(export)!r}, "--threshold=-inf", "--demo-frames", "1",
                               "--demo-bag", {str(tmp_path / 'camera')!r}, "--out", {str(tmp_path / 'grasps')!r}])
-rc["ros_bag --ckpt"] = ros_bag.main(["--ckpt", {str(tmp_path)!r}, "--demo-frames", "1",
-                                     "--demo-bag", {str(tmp_path / 'camera2')!r}])
 try:
     import pyrealsense2
+    no_realsense = None
+except ImportError as e:
+    no_realsense = str(e)
+else:
     rc["live"] = live.main(["--camera", "software", "--export", {str(export)!r}, "--frames", "1",
                             "--out", {str(tmp_path / 'live')!r}])
-except ImportError:
-    pass
-loaded = sorted({{m.split(".")[0] for m in sys.modules}} & set({HIDDEN!r}))
-print(json.dumps({{"rc": rc, "loaded": loaded}}))
+refused = sorted(set(REFUSED))
+del REFUSED[:]
+rc["ros_bag --ckpt"] = ros_bag.main(["--ckpt", {str(tmp_path)!r}, "--demo-frames", "1",
+                                     "--demo-bag", {str(tmp_path / 'camera2')!r}])
+print(json.dumps({{"rc": rc, "refused": refused, "ckpt_refused": sorted(set(REFUSED)),
+                   "no_realsense": no_realsense}}))
 """
-    run = run_without_jax(code, timeout=300)
+    run = run_without_jax(code, timeout=300, hidden=HIDDEN + TORCH)
     assert run.returncode == 0, run.stderr
     result = json.loads(run.stdout.splitlines()[-1])
-    assert result["loaded"] == []
+    assert result["refused"] == [], f"the robot side tried to import {result['refused']}"
+    assert any(name.partition(".")[0] == "jax" for name in result["ckpt_refused"]), result
     assert result["rc"].pop("ros_bag --ckpt") == 2
     assert set(result["rc"].values()) == {0}, run.stdout + run.stderr
     assert "--ckpt " + str(tmp_path) + " runs the JAX model, and this install has no jax" in run.stderr
     assert "pip install 'jaxgrasp[train]'" in run.stderr
     assert "ros_bag: 1 frames" in run.stdout and (tmp_path / "predict" / "depth.grasps.json").is_file()
     assert pathlib.Path(tmp_path / "grasps" / "metadata.yaml").is_file()
+    if result["no_realsense"] is not None:
+        absent(f"pyrealsense2 does not import ({result['no_realsense']}; libusb missing?): `live` not run")
+    assert set(result["rc"]) == {"predict", "ros_bag", "live"}
+    assert any((tmp_path / "live").iterdir())
