@@ -49,17 +49,25 @@ def test_maps_of_the_wrong_place_score_0_percent(loader):
 
 def test_flip_average_runs_each_batch_mirrored_too_and_averages_it_back(loader):
     """A network that sees the mirror image and answers with the mirrored maps (sin 2theta negated) scores as
-    the plain one; each batch runs twice, and the losses are the first pass's."""
-    calls = []
+    the plain one; each batch runs twice, the second time on the same images flipped along their width (and
+    nothing else changed), and the losses are the first pass's."""
+    seen = []
 
     def eval_step(_variables, batch):
-        mirrored = len(calls) % 2 == 1
-        calls.append(mirrored)
+        image = np.asarray(batch["image"])
+        mirrored = len(seen) % 2 == 1
+        if mirrored:
+            first = seen[-1]
+            assert np.array_equal(image, np.asarray(first["image"])[:, :, ::-1]), "2nd pass: not the mirror image"
+            assert all(np.array_equal(batch[k], first[k]) for k in first if k != "image"), "2nd pass: other keys"
+        else:
+            assert not np.array_equal(image, image[:, :, ::-1])  # the check above can tell a mirror apart
+        seen.append({k: np.array(v) for k, v in batch.items()})
         maps = {k: np.asarray(batch[k], np.float32) for k in MAPS}
         if mirrored:
             maps = {k: (-v if k == "sin" else v)[:, :, ::-1] for k, v in maps.items()}
         return maps, {"loss": np.where(np.asarray(batch["valid"]), 1.0 + mirrored, 100.0)}
 
     metrics, _ = evaluate(eval_step, None, loader, lambda b: b, top_k=1, min_distance=5, flip_average=True)
-    assert calls == [False, True, False, True]  # two batches, each also mirrored
+    assert len(seen) == 4  # two batches, each also mirrored
     assert metrics["val_accuracy"] == 1.0 and metrics["val_loss"] == 1.0
