@@ -10,7 +10,6 @@ import pytest
 from jaxgrasp.data import CornellReader
 from jaxgrasp.data.jacquard import jacquard_line, read_jacquard_grasps, write_jacquard_grasps
 from jaxgrasp.data.synthetic import generate_dataset
-from jaxgrasp.data.transforms import warp_points
 from jaxgrasp.grasp import Grasp
 from jaxgrasp.training.config import BoolFlag, TrainConfig, add_flags, from_args
 
@@ -74,27 +73,37 @@ def test_jacquard_line_is_the_inverse_of_the_reader(tmp_path):
 
 
 def test_jacquard_output_is_in_the_frame_of_the_image(tmp_path):
-    """A true rectangle carried into the network input and written back comes out where the label is."""
-    from jaxgrasp.training.predictions import grasps_in_frame, input_matrix, write_jacquard_output
+    """The evaluation loader's own rectangles (in network-input pixels, as the network sees its labels), written
+    as each image's best grasp, come out where the data set's label is in the image: `input_matrix` inverts
+    the loader's crop and resize, it does not merely invert itself."""
+    from jaxgrasp.data.config import PipelineConfig
+    from jaxgrasp.data.pipeline import make_loader
+    from jaxgrasp.training.predictions import write_jacquard_output
 
-    generate_dataset(tmp_path / "data", 2, seed=3)
+    generate_dataset(tmp_path / "data", 3, seed=3)
     reader = CornellReader(tmp_path / "data")
     config = TrainConfig(dataset="cornell", dataset_path=str(tmp_path / "data"), input_size=96, crop_size=240)
-    records, truths = [], {}
-    for i in range(len(reader)):
-        rect = reader[i].rectangles[0]
-        matrix = input_matrix(reader, i, config)
-        in_input = Grasp.from_rectangle(warp_points(rect[None], matrix)[0], quality=0.9)
-        assert np.allclose(grasps_in_frame([in_input], matrix)[0].to_rectangle(), rect, atol=1e-9)
-        records.append({"index": i, "grasps": [in_input, Grasp(1, 1, 0, 5, 5)]})  # only the best is written
-        truths[reader.names[i]] = rect
+    loader = make_loader(reader, None, PipelineConfig.from_train(config), train=False)
+    records = []
+    try:
+        for batch in loader:
+            for row in np.flatnonzero(np.asarray(batch["valid"])):
+                in_input = Grasp.from_rectangle(np.asarray(batch["rectangles"][row][0], np.float64), quality=0.9)
+                records.append({"index": int(batch["index"][row]), "grasps": [in_input, Grasp(1, 1, 0, 5, 5)]})
+    finally:
+        getattr(loader, "close", lambda: None)()
+    assert sorted(r["index"] for r in records) == list(range(len(reader)))
     single = write_jacquard_output(tmp_path / "out.txt", reader, records, config)
     lines = single.read_text().splitlines()
-    assert lines[::2] == [n.rsplit("/", 1)[-1] for n in reader.names]
+    assert lines[::2] == [reader.names[r["index"]].rsplit("/", 1)[-1] for r in records]  # only the best is written
     folder = write_jacquard_output(f"{tmp_path / 'per-image'}/", reader, records, config)  # a folder: per image
-    for name, rect in truths.items():
-        (back,) = read_jacquard_grasps(folder / f"{name}.txt")
-        np.testing.assert_allclose(back, rect, atol=0.02)  # two decimals
+    for r in records:
+        (back,) = read_jacquard_grasps(folder / f"{reader.names[r['index']]}.txt")
+        label = Grasp.from_rectangle(np.asarray(reader[r["index"]].rectangles[0], np.float64))
+        got = Grasp.from_rectangle(back)
+        assert abs(got.x - label.x) < 0.05 and abs(got.y - label.y) < 0.05, (r["index"], got, label)
+        assert got.width == pytest.approx(label.width, abs=0.05) and got.length == pytest.approx(label.length, abs=0.05)
+        assert abs((got.angle - label.angle + np.pi / 2) % np.pi - np.pi / 2) < 1e-3
 
 
 def test_vis_without_a_display_says_where_the_png_is(tmp_path, monkeypatch):
