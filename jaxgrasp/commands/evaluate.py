@@ -37,6 +37,24 @@ def split_arg(text: str):
     return value
 
 
+def output_folder(out, json_file, ckpt) -> pathlib.Path:
+    """Where the PNG goes: --out, else beside --json, else beside the checkpoint directory; a shipped model's
+    in ./NAME.evaluate (its package folder may not be writable, and a repository root should not fill up)."""
+    from jaxgrasp.pretrained import name_of
+
+    if out:
+        folder = pathlib.Path(out)
+    elif json_file:
+        folder = pathlib.Path(json_file).absolute().parent
+    elif name_of(ckpt) is not None:
+        folder = pathlib.Path(f"{name_of(ckpt)}.evaluate")
+    else:
+        folder = pathlib.Path(ckpt).absolute().parent
+    folder = folder.absolute()
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog=prog_name("evaluate"), description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -64,7 +82,7 @@ def main(argv=None):
     parser.add_argument("--jacquard-output", nargs="?", const="", default=None, metavar="PATH",
                         help="write each scored image's best grasp in the frame's pixels for the Jacquard "
                              "benchmark (GG-CNN's format: name line, x;y;theta;w;h line); PATH a file, or a folder "
-                             "for one <name>.txt per image (default PATH: <ckpt stem>.jacquard_output.txt)")
+                             "for one <name>.txt per image (default PATH: <out>/<ckpt name>.jacquard_output.txt)")
     parser.add_argument("--flip-average", action="store_true",
                         help="decode the average of each image's maps and its mirror image's (two forward passes; "
                              "better placed grasps on the real crops, docs/real-crops.md)")
@@ -79,7 +97,10 @@ def main(argv=None):
                       help="GG-CNN's augmented evaluation: not supported (an error); evaluation here is unaugmented")
     parser.add_argument("--cpu", action="store_true", help="run on the CPU even where an accelerator is present")
     parser.add_argument("--crop", default=None, help="centre or label-centre (GG-CNN's, leaks label position)")
-    parser.add_argument("--figure", default=None, help="PNG to write (default: <ckpt>/../<name>.eval.png)")
+    parser.add_argument("--out", default=None,
+                        help="output folder of the PNG and --jacquard-output's default file (default: the --json "
+                             "file's folder, else the checkpoint's; for a shipped model ./NAME.evaluate)")
+    parser.add_argument("--figure", default=None, help="PNG to write (default: <out>/<ckpt name>.eval.png)")
     parser.add_argument("--figure-samples", type=int, default=6, help="samples drawn in the PNG")
     parser.add_argument("--json", default=None, help="also write the metrics to this JSON file")
     args = parser.parse_args(argv)
@@ -95,7 +116,7 @@ def main(argv=None):
     from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint, summary_line
 
     ckpt = resolve(args.ckpt)
-    stem = output_stem(args.ckpt)
+    stem = output_folder(args.out, args.json, args.ckpt) / output_stem(args.ckpt).name
     figure = args.figure or stem.with_suffix(".eval.png")
     fraction = args.split if isinstance(args.split, float) else None
     jacquard = args.jacquard_output

@@ -41,7 +41,8 @@ class TrainConfig:
     use_depth: bool = _f(True, "feed the depth channel")
     use_rgb: bool = _f(False, "feed the RGB channels")
     input_size: int = _f(128, "side in pixels of the network input")
-    crop_size: int = _f(300, "side of the square crop taken from the camera frame, resized to --input-size")
+    crop_size: int = _f(300, "side of the square crop taken from the camera frame, resized to --input-size "
+                             "(--dataset cornell-crops without a recipe: 224, its frames)")
     crop: str = _f("centre", f"evaluation crop: {' or '.join(CROP_POLICIES)} (label-centre is GG-CNN's; it leaks "
                              "the label position)")
     split: float = _f(0.8, "fraction of samples for training; the rest is validation")

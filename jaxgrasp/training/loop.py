@@ -244,8 +244,9 @@ def check_first_frame(config: TrainConfig, reader, indices) -> None:
     shape = sample.shape
     if shape is not None and config.crop_size > min(shape):
         where = next(iter(sample.paths.values()), sample.name) if sample.paths else sample.name
+        hint = " (or use --recipe cornell-crops, the crop set's recipe)" if config.dataset == "cornell-crops" else ""
         raise ValueError(f"--crop-size {config.crop_size} is larger than the frames of --dataset {config.dataset} "
-                         f"({shape[1]}x{shape[0]}, {where}): at most {min(shape)}")
+                         f"({shape[1]}x{shape[0]}, {where}): give --crop-size {min(shape)} or less{hint}")
 
 
 @dataclass

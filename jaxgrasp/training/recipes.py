@@ -21,12 +21,22 @@ RECIPES: dict[str, dict] = {
 }
 
 
+# What a data set's own format fixes, used when --dataset names it and neither a recipe nor a flag says
+# otherwise: the crop set's frames are 224 px RGB crops, so the 300 px default crop cannot be cut from them.
+DATASET_DEFAULTS: dict[str, dict] = {
+    "cornell-crops": dict(crop_size=224),
+}
+
+
 def parse_with_recipe(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespace:
-    """Parse `argv`; with `--recipe NAME`, that recipe's values replace the parser's defaults first."""
+    """Parse `argv`; with `--recipe NAME`, that recipe's values replace the parser's defaults first, and
+    without one, `--dataset NAME`'s own (DATASET_DEFAULTS)."""
     known, _ = parser.parse_known_args(argv)
     name = getattr(known, "recipe", None)
     if name is not None:
         if name not in RECIPES:
             parser.error(f"--recipe {name}: unknown recipe; known: {', '.join(sorted(RECIPES))}")
         parser.set_defaults(**RECIPES[name])
+    else:
+        parser.set_defaults(**DATASET_DEFAULTS.get(getattr(known, "dataset", None), {}))
     return parser.parse_args(argv)

@@ -1,0 +1,42 @@
+"""train.evaluate writes its PNG where it says: beside --json, into --out, or a shipped model's own folder,
+never loose into the working directory."""
+
+import pathlib
+
+import pytest
+
+from tests.test_crop_defaults import write_crops
+
+MODEL = "cbam-aspp-squeezenet-cornell-rgb"
+
+
+@pytest.fixture()
+def crops(tmp_path, monkeypatch):
+    monkeypatch.setenv("JAXGRASP_CACHE", str(tmp_path / "cache"))
+    monkeypatch.chdir(tmp_path)
+    return write_crops(tmp_path / "crops", count=2)
+
+
+def _evaluate(crops, *extra):
+    from jaxgrasp.commands.evaluate import main
+
+    return main(["--ckpt", f"pretrained:{MODEL}", "--dataset", "cornell-crops", "--dataset-path", str(crops),
+                 "--figure-samples", "1", "--batch-size", "2", *extra])
+
+
+@pytest.mark.slow
+def test_the_figure_of_a_shipped_model_goes_to_a_stated_folder(crops, tmp_path, capsys):
+    metrics = _evaluate(crops)
+    png = tmp_path / f"{MODEL}.evaluate" / f"{MODEL}.eval.png"
+    assert pathlib.Path(metrics["figure"]) == png and png.stat().st_size > 1000
+    assert f"figure: {png}" in capsys.readouterr().out
+    assert not list(tmp_path.glob("*.png"))  # the working directory gains no loose file
+
+    metrics = _evaluate(crops, "--json", "results/m.json")
+    assert pathlib.Path(metrics["figure"]) == tmp_path / "results" / f"{MODEL}.eval.png"
+    assert (tmp_path / "results" / "m.json").is_file() and pathlib.Path(metrics["figure"]).is_file()
+
+    metrics = _evaluate(crops, "--out", "figs", "--json", "results/m2.json")  # --out wins over the JSON's folder
+    assert pathlib.Path(metrics["figure"]) == tmp_path / "figs" / f"{MODEL}.eval.png"
+    assert f"figure: {tmp_path / 'figs' / f'{MODEL}.eval.png'}" in capsys.readouterr().out
+    assert not list(tmp_path.glob("*.png"))
