@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+from needs import absent
 from robot_fixtures import ALL_PEAKS, camera_frames, tiny_export
 
 try:
@@ -15,9 +16,19 @@ try:
     RS_ERROR = None
 except ImportError as exc:  # e.g. "libusb-1.0.so.0: cannot open shared object file" without libusb-1.0
     RS_ERROR = f"pyrealsense2 does not import here: {type(exc).__name__}: {exc}"
-needs_rs = pytest.mark.skipif(RS_ERROR is not None, reason=RS_ERROR or "")
+
+
+@pytest.fixture()
+def realsense():
+    """Skips without a pyrealsense2 that imports (libusb-1.0 missing, say); under CI=true that fails."""
+    if RS_ERROR is not None:
+        absent(RS_ERROR)
+
+
+needs_rs = pytest.mark.usefixtures("realsense")
 pytest.importorskip("torch")
 
+from jaxgrasp.camera_grasps import grasp_depth  # noqa: E402
 from jaxgrasp.detect import GraspDetector  # noqa: E402
 from jaxgrasp.robot import CameraIntrinsics, pixel_grasp_in_base  # noqa: E402
 
@@ -59,8 +70,8 @@ def test_software_device_frames_carry_their_intrinsics_and_scale_and_give_the_de
             assert (r["x"], r["y"], r["angle"], r["width"], r["quality"]) == (g.x, g.y, g.angle, g.width, g.quality)
             pose = pixel_grasp_in_base(g, r["depth_m"], frame.intrinsics, np.eye(4), np.eye(4))
             np.testing.assert_allclose(r["position"], pose.position, atol=1e-12)
-            measured = np.nan_to_num(depth_m)[round(g.y), round(g.x)]
-            assert 0.3 < r["depth_m"] < 2.5 and abs(r["depth_m"] - measured) < 0.05
+            assert r["depth_m"] == grasp_depth(frame.depth * frame.depth_scale, g)  # the stream's own units
+            assert 0.3 < r["depth_m"] < 2.5
     assert source in ("real", "synthetic")
 
 

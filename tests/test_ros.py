@@ -206,7 +206,16 @@ def test_bag_without_a_base_transform_gives_poses_in_the_camera_frame(tmp_path):
     got = read_messages(out)
     assert {t for t, _, _ in got} == set(OUTPUT_TOPICS.values())  # --grasps-only
     (pose,) = [x for t, _, x in got if t == OUTPUT_TOPICS["pose"]]
-    assert pose.header.frame_id == "camera_color_optical_frame" and 0.3 < pose.pose.position.z < 2.5
+    assert pose.header.frame_id == "camera_color_optical_frame"
+    # the detector's best grasp on the recorded metres (32FC1: float32), deprojected with no transform at all
+    depth = np.asarray(camera_frames(1)[0][0][0], np.float32).astype(np.float64)
+    (g,) = detector.detect(depth=depth, max_grasps=1)
+    want = pixel_grasp_in_base(g, depth_at(depth, g.x, g.y), K, np.eye(4), np.eye(4))
+    p = pose.pose
+    np.testing.assert_allclose([p.position.x, p.position.y, p.position.z], want.position, atol=1e-9)
+    np.testing.assert_allclose([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w],
+                               want.quaternion, atol=1e-9)
+    assert 0.3 < p.position.z < 2.5  # in front of the camera, at the scene's depth
 
 
 def _bag(path, messages):
