@@ -3,15 +3,18 @@
 # install only (no JAX, no torch), in which train.predict, train.ros_bag and train.live (librealsense's
 # software device) run an ONNX export on a real Cornell frame. The export is made first with the active
 # (main) environment: the authors' SqueezeNet weights, imported and exported at their 300-px input.
-# Run from .ci/run after the main tests; skips (exit 0) without ../shared, as the tests do.
+# Run from .ci/run after the main tests; skips (exit 0) without ../shared, as the tests do (fails under CI=true).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 REPO=$(pwd)
 SHARED=$(realpath -m "${JAXGRASP_SHARED:-../shared}")
 FRAME=$SHARED/data/real/cornell/01
 WEIGHTS=$SHARED/weights/squeezenet_cornell_epoch_44_iou_0.81_statedict.pt
+# A skip outside CI; under CI=true (tests/needs.py's rule) a failure, with the same one line.
+skipped() { if [[ ${CI:-} =~ ^(1|[Tt]rue|TRUE|yes)$ ]]; then echo "robot_pc: FAILED (CI=true): $1" >&2; exit 1; fi
+            echo "robot_pc: SKIPPED: $1"; }
 if [[ ! -f $FRAME/pcd0100d.tiff || ! -f $WEIGHTS ]]; then
-    echo "robot_pc: SKIPPED: the real frame and weights are not at $SHARED (set JAXGRASP_SHARED)"
+    skipped "the real frame and weights are not at $SHARED (set JAXGRASP_SHARED)"
     exit 0
 fi
 WORK=$(mktemp -d)
@@ -43,6 +46,6 @@ if rs_error=$($ROBOT -c "import pyrealsense2" 2>&1); then
     $ROBOT -m train.live --camera software --export authors.onnx --depth "$FRAME/pcd0100d.tiff" \
         --rgb "$FRAME/pcd0100r.png" --frames 3 --out live
 else
-    echo "robot_pc: train.live SKIPPED: pyrealsense2 does not import: ${rs_error##*$'\n'}"
+    skipped "train.live: pyrealsense2 does not import (libusb-1.0 missing?): ${rs_error##*$'\n'}"
 fi
 echo "robot_pc: passed in $((SECONDS - start)) s"

@@ -1,9 +1,11 @@
-"""Shared fixtures: where the real samples live, and a skip when they are absent."""
+"""Shared fixtures: where the real samples live, and a skip when they are absent (a failure under CI=true:
+tests/needs.py)."""
 
 import os
 import pathlib
 
 import pytest
+from needs import absent
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SHARED = pathlib.Path(os.environ.get("JAXGRASP_SHARED", REPO.parent / "shared"))
@@ -15,7 +17,7 @@ WEIGHTS = SHARED / "weights" / "squeezenet_cornell_epoch_44_iou_0.81_statedict.p
 def real_data() -> pathlib.Path:
     """Folder of real Cornell/Jacquard/crop samples; skips the test when ../shared is absent."""
     if not REAL.is_dir():
-        pytest.skip(f"real samples not found at {REAL} (set JAXGRASP_SHARED or clone beside shared/)")
+        absent(f"real samples not found at {REAL} (set JAXGRASP_SHARED or clone beside shared/)")
     return REAL
 
 
@@ -23,7 +25,7 @@ def real_data() -> pathlib.Path:
 def authors_weights() -> pathlib.Path:
     """The authors' published SqueezeNet state_dict; skips when absent."""
     if not WEIGHTS.is_file():
-        pytest.skip(f"authors' weights not found at {WEIGHTS}")
+        absent(f"authors' weights not found at {WEIGHTS}")
     return WEIGHTS
 
 
