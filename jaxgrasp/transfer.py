@@ -7,14 +7,14 @@ Patterns. A pattern is a Python regular expression over parameter paths, selecti
 ``'batch_stats/.*'`` one collection only). Anywhere a list of patterns is taken, an item may also be the name
 of a preset:
 
-==========  ===========================================================================================
-backbone    stem, fire2..fire9, cbam1, cbam2 (what the pretrained feature extractor is)
-early       stem, cbam1, fire2..fire7: the backbone without its top (fire8, fire9, cbam2), what
-            ``train.finetune`` freezes by default, so the top can adapt to the new scenes
-head        conv10, aspp, pos_output, cos_output, sin_output, width_output, angle_output
-none        nothing
-all         everything
-==========  ===========================================================================================
+    ==========  ===========================================================================================
+    backbone    stem, fire2..fire9, cbam1, cbam2 (what the pretrained feature extractor is)
+    early       stem, cbam1, fire2..fire7: the backbone without its top (fire8, fire9, cbam2), what
+                ``train.finetune`` freezes by default, so the top can adapt to the new scenes
+    head        conv10, aspp, pos_output, cos_output, sin_output, width_output, angle_output
+    none        nothing
+    all         everything
+    ==========  ===========================================================================================
 
 Loading. ``load_pretrained(pretrained, target, dont_load=...)`` starts from ``target`` (a fresh init) and
 copies every leaf the pretrained tree also has, unless ``dont_load`` selects it; a leaf whose shape differs

@@ -8,14 +8,14 @@ then counts once per call of the module that owns it. Batch statistics are not p
 
 Figures (1 input channel, regression head):
 
-==========================  =========  ==========
-network                     unique     per call
-==========================  =========  ==========
-squeezenet                  209,176    209,176
-cbam-squeezenet             217,852    226,332     (CBAMs: 386 + 8,290 unique; MLPs 288 + 8,192 counted twice)
-cbam-aspp-squeezenet        218,444    226,924     (ASPP on conv10, 4 -> 4, width 4: 592)
-  aspp_placement='fire9'    276,464    284,944     (ASPP 256 -> 4, width 8: 59,640, replaces conv10's 1,028)
-==========================  =========  ==========
+    ==========================  =========  ==========
+    network                     unique     per call
+    ==========================  =========  ==========
+    squeezenet                  209,176    209,176
+    cbam-squeezenet             217,852    226,332     (CBAMs: 386 + 8,290 unique; MLPs 288 + 8,192 counted twice)
+    cbam-aspp-squeezenet        218,444    226,924     (ASPP on conv10, 4 -> 4, width 4: 592)
+      aspp_placement='fire9'    276,464    284,944     (ASPP 256 -> 4, width 8: 59,640, replaces conv10's 1,028)
+    ==========================  =========  ==========
 """
 
 from __future__ import annotations

@@ -2,15 +2,15 @@
 
 The map is one torch key to one flax leaf, derived from the mirror's modules:
 
-=============================================  ===============================================
-torch (state_dict key)                         flax (variables path)
-=============================================  ===============================================
-``<m>.weight`` of a Conv2d (O, I, kh, kw)      ``params/<m>/kernel`` (kh, kw, I, O)
-``<m>.bias`` of a Conv2d                       ``params/<m>/bias``
-``<m>.weight`` / ``.bias`` of a BatchNorm2d    ``params/<m>/scale`` / ``params/<m>/bias``
-``<m>.running_mean`` / ``.running_var``        ``batch_stats/<m>/mean`` / ``batch_stats/<m>/var``
-``<m>.num_batches_tracked``                    (none: flax keeps no counter)
-=============================================  ===============================================
+    =============================================  ===============================================
+    torch (state_dict key)                         flax (variables path)
+    =============================================  ===============================================
+    ``<m>.weight`` of a Conv2d (O, I, kh, kw)      ``params/<m>/kernel`` (kh, kw, I, O)
+    ``<m>.bias`` of a Conv2d                       ``params/<m>/bias``
+    ``<m>.weight`` / ``.bias`` of a BatchNorm2d    ``params/<m>/scale`` / ``params/<m>/bias``
+    ``<m>.running_mean`` / ``.running_var``        ``batch_stats/<m>/mean`` / ``batch_stats/<m>/var``
+    ``<m>.num_batches_tracked``                    (none: flax keeps no counter)
+    =============================================  ===============================================
 
 where ``<m>`` is the module path with each Sequential index 0 read as ``conv`` and 1 as ``bn``
 (``fire2.squeeze.0`` <-> ``fire2/squeeze/conv``) and a ModuleList index joined to the list's name the way
