@@ -76,10 +76,17 @@ class GraspDetector:
                    **settings)
 
     @classmethod
-    def pretrained(cls, name: str, **settings) -> "GraspDetector":
-        """A model shipped with the package (`jaxgrasp.pretrained.names()`), offline, sha256 checked."""
-        from jaxgrasp.pretrained import reference
+    def pretrained(cls, name: str, *, runtime: str = "auto", **settings) -> "GraspDetector":
+        """A model shipped with the package (`jaxgrasp.pretrained.names()`), offline, sha256 checked, on
+        `runtime`: 'jax' (its weights), 'onnxruntime' (its shipped ONNX export: no JAX needed) or 'auto', the
+        fastest one installed (`jaxgrasp.pretrained.pick_runtime`); `source` says which runs."""
+        from jaxgrasp.pretrained import pick_runtime, reference, verified_export
 
+        chosen = pick_runtime(name, runtime)
+        if chosen != "jax":
+            detector = cls.from_export(verified_export(name, chosen), **settings)
+            why = "the fastest runtime installed" if runtime == "auto" else "as asked"
+            return dataclasses.replace(detector, source=f"{reference(name)} on {chosen} ({why})")
         return cls.from_checkpoint(reference(name), **settings)
 
     @classmethod

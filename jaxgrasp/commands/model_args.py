@@ -1,13 +1,14 @@
-"""The model flags that the robot-side commands share (`train.ros_bag`, `train.live`), and the one helper
-that builds their `GraspDetector`.
+"""The model flags that the robot-side commands share (predict, ros_bag, live; the ROS 2 node takes the same
+as parameters), and the one helper that builds their `GraspDetector`.
 
-    add_model_arguments(parser)                # --ckpt DIR | --export FILE | --pretrained NAME, --threshold,
-                                               # --flip-average
+    add_model_arguments(parser)                # --ckpt DIR | --export FILE | --pretrained NAME, --runtime,
+                                               # --threshold, --flip-average
     detector = build_detector(model_choice(args))
 
 One source at a time: an export of `train.export` (torch, TorchScript or ONNX: runs without JAX), a
 checkpoint directory (runs the JAX model; the default, `checkpoints/cornell.ckpt`, when none is given) or a
-model shipped in the package (`jaxgrasp.pretrained`; runs with JAX; `--ckpt pretrained:NAME` is the same).
+model shipped in the package (`jaxgrasp.pretrained`; `--ckpt pretrained:NAME` is the same), which runs on
+--runtime: by default the fastest one installed (ONNX Runtime on its shipped export, else JAX).
 """
 
 from __future__ import annotations
@@ -16,14 +17,15 @@ import argparse
 import dataclasses
 import pathlib
 
-from jaxgrasp.pretrained import findable, names, reference
+from jaxgrasp.pretrained import RUNTIMES, findable, name_of, names
 
 DEFAULT_CKPT = "checkpoints/cornell.ckpt"
 SOURCES = {
     "ckpt": "checkpoint directory, run with JAX (pip install 'jaxgrasp[train]'; default: %s)" % DEFAULT_CKPT,
     "export": "an export of python -m train.export (.safetensors / .torchscript.pt / .onnx), run without JAX",
-    "pretrained": "a model shipped with the package, run with JAX: %s" % ", ".join(names()),
+    "pretrained": "a model shipped with the package, run on --runtime: %s" % ", ".join(names()),
 }
+RUNTIME_CHOICES = ("auto", *RUNTIMES)
 DEFAULT_THRESHOLD = 0.2  # GraspDetector's: GG-CNN's smoothed-quality floor of a peak
 TRAINING_STACK = ("jax", "jaxlib", "flax", "optax", "orbax", "grain")
 
@@ -39,6 +41,7 @@ class ModelChoice:
     pretrained: str | None = None
     threshold: float = DEFAULT_THRESHOLD
     flip_average: bool = False
+    runtime: str = "auto"
 
     @property
     def source(self) -> tuple[str, str]:
@@ -59,6 +62,9 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     exclusive = group.add_mutually_exclusive_group()
     for name, help_text in SOURCES.items():
         exclusive.add_argument(f"--{name}", default=None, help=help_text)
+    group.add_argument("--runtime", choices=RUNTIME_CHOICES, default="auto",
+                       help="what runs a shipped model (--pretrained): auto (default: the fastest installed, "
+                            "onnxruntime then jax), jax, onnxruntime (its shipped ONNX export, no JAX needed)")
     group.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
                        help="smoothed-quality floor of a grasp (default: %(default)s; --threshold=-inf keeps every "
                             "peak)")
@@ -69,17 +75,26 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
 
 def model_choice(args: argparse.Namespace) -> ModelChoice:
     return ModelChoice(**{k: getattr(args, k) for k in SOURCES}, threshold=args.threshold,
-                       flip_average=args.flip_average)
+                       flip_average=args.flip_average, runtime=getattr(args, "runtime", "auto"))
 
 
 def build_detector(choice: ModelChoice, **settings):
     """The GraspDetector of a model choice (settings: GraspDetector fields such as min_distance)."""
     from jaxgrasp.detect import GraspDetector
+    from jaxgrasp.pretrained import PretrainedError
 
     kind, value = choice.source
     settings = dict(settings, threshold=choice.threshold, flip_average=choice.flip_average)
+    if kind == "ckpt" and name_of(value) is not None:
+        kind, value = "pretrained", name_of(value)
     if kind == "pretrained":
-        kind, value = "ckpt", reference(value)
+        try:
+            return GraspDetector.pretrained(value, runtime=choice.runtime, **settings)
+        except PretrainedError as exc:
+            raise ModelError(str(exc)) from None
+    if choice.runtime != "auto":
+        raise ModelError(f"--runtime {choice.runtime} chooses what runs a shipped model (--pretrained NAME); "
+                         f"--{kind} {value} runs as its file says")
     if kind == "export":
         if not pathlib.Path(value).is_file():
             raise ModelError(f"{value}: no such export file; write one with python -m train.export --ckpt DIR "

@@ -6,6 +6,12 @@ expects and how it was trained and measured. ``pretrained:NAME`` is accepted whe
 checkpoint directory: `jaxgrasp.checkpoint.pretrained_checkpoint` turns the file into an ordinary checkpoint
 once, in the cache (``$JAXGRASP_CACHE``, default ``~/.cache/jaxgrasp``), after checking the sha256.
 
+Each model also ships as ONNX exports (``NAME.onnx`` and, where it keeps its accuracy, ``NAME.int8.onnx``,
+each with its ``.json`` sidecar), listed in ``exports`` with both sha256s: `verified_export` hands one to
+`jaxgrasp.export_runtime`, so a robot PC with onnxruntime and no JAX runs a shipped model by name
+(`jaxgrasp.detect.GraspDetector.pretrained`). ``python -m jaxgrasp.pretrained.build`` writes them from the
+weights (JAX, torch and onnx needed) and prints their registry lines.
+
 The input spec is in camera pixels: ``crop_size`` is the side of the square cut from a camera frame (a
 Cornell crop is a 320 px window of the 640x480 photograph resized to 224, so the RGB model, trained on crops
 with a 224 px crop, cuts 320 px from a frame).
@@ -30,6 +36,30 @@ class PretrainedError(ValueError):
 
 
 @dataclasses.dataclass(frozen=True)
+class ShippedExport:
+    """An export of a shipped model (next to this module), run by `runtime` (a key of RUNTIMES)."""
+
+    runtime: str
+    file: str
+    sha256: str
+    sidecar_sha256: str
+    accuracy: Mapping[str, Any] = dataclasses.field(default_factory=dict)  # what it was measured to lose
+
+    @property
+    def path(self) -> pathlib.Path:
+        return HERE / self.file
+
+    @property
+    def sidecar(self) -> pathlib.Path:
+        return HERE / (self.file + ".json")
+
+
+# The runtimes a shipped model runs on: jax (the .npz weights, needs the `train` extra), onnxruntime (the float32
+# ONNX export) and onnxruntime-int8 (its static int8 quantisation, calibrated on real training frames).
+RUNTIMES = ("jax", "onnxruntime", "onnxruntime-int8")
+
+
+@dataclasses.dataclass(frozen=True)
 class PretrainedModel:
     name: str
     file: str  # next to this module
@@ -42,10 +72,14 @@ class PretrainedModel:
     accuracy: Mapping[str, Any]  # measured figures, with what they were measured on
     licence: str = "Apache-2.0 (this package)"
     licence_file: str | None = None
+    exports: tuple[ShippedExport, ...] = ()
 
     @property
     def path(self) -> pathlib.Path:
         return HERE / self.file
+
+    def export(self, runtime: str) -> ShippedExport | None:
+        return next((e for e in self.exports if e.runtime == runtime), None)
 
 
 MODELS: dict[str, PretrainedModel] = {m.name: m for m in (
@@ -64,6 +98,13 @@ MODELS: dict[str, PretrainedModel] = {m.name: m for m in (
         accuracy={"authors_val_iou_accuracy": 0.81},
         licence="BSD-3-Clause, Copyright (c) 2018 Douglas Morrison, ACRV, QUT",
         licence_file="LICENSE-squeezenet-cornell-depth.txt",
+        exports=(
+            ShippedExport(runtime="onnxruntime", file="squeezenet-cornell-depth.onnx",
+                          sha256="42912f1d752aa11d566b5add1235b4169ed0576770451917ba82e0ea00bcfe06",
+                          sidecar_sha256="6228c5adda392abfe206160166202fc9aac852f20982427c93348135d8e04c66",
+                          accuracy={"parity_max_abs_diff": 3.6e-06}),
+            # no int8 export: there is no real depth validation set here to show what it would lose
+        ),
     ),
     PretrainedModel(
         name="cbam-aspp-squeezenet-cornell-rgb",
@@ -84,6 +125,15 @@ MODELS: dict[str, PretrainedModel] = {m.name: m for m in (
                  "2026-12-18)",
         accuracy={"val_top1": 0.864, "val_top5": 0.904, "val_top1_angle_ok": 0.979, "val_top1_place_ok": 0.887,
                   "val_crops": 469, "val_sources": 118, "training_samples": 18880},
+        exports=(
+            ShippedExport(runtime="onnxruntime", file="cbam-aspp-squeezenet-cornell-rgb.onnx",
+                          sha256="82ade91d44082bf883dbb9b364130c85197d37e92e7d1d54c52f08a54740cadb",
+                          sidecar_sha256="c3c7867738cebcedadb02b94df11436e5941664465d9b75509ab755aefd6ec79",
+                          accuracy={"val_top1": 0.864, "val_top5": 0.904, "same_best_grasp_as_jax": "469/469 crops",
+                                    "parity_max_abs_diff": 5.7e-06}),
+            # int8 (ONNX Runtime static QDQ, 64 training crops): val top-1 0.825, 3.8 points under float32,
+            # over the 0.5-point budget (jaxgrasp.pretrained.build.INT8_BUDGET), so it does not ship
+        ),
     ),
 )}
 
@@ -143,6 +193,56 @@ def verified_path(name: str) -> pathlib.Path:
         raise PretrainedError(f"{model.path}: sha256 {actual} is not the registry's {model.sha256} for "
                               f"{model.name!r}: the file is damaged or was replaced")
     return model.path
+
+
+def verified_export(name: str, runtime: str = "onnxruntime") -> pathlib.Path:
+    """The model file of a shipped export, after checking it and its sidecar against the registry's sha256s."""
+    model = get(name)
+    entry = model.export(runtime)
+    if entry is None:
+        shipped = ", ".join(e.runtime for e in model.exports) or "none"
+        raise PretrainedError(f"pretrained model {model.name!r} ships no {runtime} export (it ships: {shipped})")
+    for path, expected in ((entry.path, entry.sha256), (entry.sidecar, entry.sidecar_sha256)):
+        if not path.is_file():
+            raise PretrainedError(f"{path}: the {runtime} export of pretrained model {model.name!r} is missing from "
+                                  f"the install")
+        actual = sha256_of(path)
+        if actual != expected:
+            raise PretrainedError(f"{path}: sha256 {actual} is not the registry's {expected} for the {runtime} "
+                                  f"export of {model.name!r}: the file is damaged or was replaced")
+    return entry.path
+
+
+# Fastest first, as benchmarks/inference.py --runtimes measured the shipped models through GraspDetector.detect,
+# each runtime in a process of its own (docs/runtimes.md); "auto" takes the first one installed.
+FASTEST_FIRST = ("onnxruntime", "jax")
+RUNTIME_MODULES = {"jax": "jax", "onnxruntime": "onnxruntime", "onnxruntime-int8": "onnxruntime"}
+
+
+def installed(runtime: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(RUNTIME_MODULES[runtime]) is not None
+
+
+def pick_runtime(name: str, runtime: str = "auto") -> str:
+    """The runtime to run a shipped model on: `runtime` itself when it is one (checked: shipped and
+    installed), else the fastest of FASTEST_FIRST that this install has and the model ships."""
+    model = get(name)
+    if runtime != "auto":
+        if runtime not in RUNTIMES:
+            raise PretrainedError(f"unknown runtime {runtime!r}; expected auto or one of {', '.join(RUNTIMES)}")
+        if runtime != "jax" and model.export(runtime) is None:
+            verified_export(name, runtime)  # raises, naming what the model ships
+        if not installed(runtime):
+            extra = "train" if runtime == "jax" else "onnxruntime"
+            raise PretrainedError(f"runtime {runtime} is not installed: pip install 'jaxgrasp[{extra}]'")
+        return runtime
+    for candidate in FASTEST_FIRST:
+        if (candidate == "jax" or model.export(candidate) is not None) and installed(candidate):
+            return candidate
+    raise PretrainedError(f"pretrained model {model.name!r} needs onnxruntime (pip install 'jaxgrasp[onnxruntime]', "
+                          f"what a robot PC needs) or JAX (pip install 'jaxgrasp[train]'); this install has neither")
 
 
 def load_variables(name: str) -> tuple[PretrainedModel, dict]:
