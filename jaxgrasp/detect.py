@@ -20,6 +20,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
+from jaxgrasp.calibration import QualityCalibration
 from jaxgrasp.decode import decode_distance, decode_maps
 from jaxgrasp.decode import flip_average as average_with_mirror
 from jaxgrasp.frames import InputSpec, PreparedFrame, prepare_frame, to_frame
@@ -46,6 +47,11 @@ class GraspDetector:
     input pixels (default: GG-CNN's 20 px at 300 px, scaled to input_size as evaluation does). `flip_average`:
     decode the average of the frame's maps and its mirror image's (`jaxgrasp.decode.flip_average`; two
     forward passes per frame).
+
+    `calibration` ({'plain', 'flip_average'}: `jaxgrasp.calibration.QualityCalibration`; a shipped model's
+    own, from the registry, unless given): then a grasp's quality is its calibrated probability of being
+    right by the rectangle metric, and `threshold` is a floor on that probability (grasps below it are
+    dropped; the default 0.2 drops those with less than a 20% chance, docs/real-crops.md).
     """
 
     predict: Predict
@@ -54,6 +60,7 @@ class GraspDetector:
     threshold: float = 0.2
     min_distance: int | None = None
     flip_average: bool = False
+    calibration: Mapping[str, QualityCalibration] | None = None
 
     # -- construction ------------------------------------------------------------------------------------
     @classmethod
@@ -64,7 +71,11 @@ class GraspDetector:
         from jaxgrasp import models
         from jaxgrasp.export import jax_forward, read_for_inference
         from jaxgrasp.models.fold import fold_batchnorm
+        from jaxgrasp.pretrained import name_of
+        from jaxgrasp.pretrained.calibration import quality_calibration
 
+        if name_of(directory) is not None:
+            settings.setdefault("calibration", quality_calibration(name_of(directory)))
         checkpoint, spec, _ = read_for_inference(directory, step)
         _, folded = fold_batchnorm(models.build_network(checkpoint.network), checkpoint.variables)
         forward = jax_forward(checkpoint.network, folded=True)
@@ -87,7 +98,7 @@ class GraspDetector:
             detector = cls.from_export(verified_export(name, chosen), **settings)
             why = "the fastest runtime installed" if runtime == "auto" else "as asked"
             return dataclasses.replace(detector, source=f"{reference(name)} on {chosen} ({why})")
-        return cls.from_checkpoint(reference(name), **settings)
+        return cls.from_checkpoint(reference(name), **settings)  # the registry's calibration: from_checkpoint
 
     @classmethod
     def from_export(cls, path: str | os.PathLike, **settings) -> "GraspDetector":
@@ -106,6 +117,13 @@ class GraspDetector:
         if self.min_distance is not None:
             return int(self.min_distance)
         return decode_distance(self.spec.input_size, self.spec.crop_size)
+
+    @property
+    def quality_calibration(self) -> QualityCalibration | None:
+        """The map this detector's decoding applies (plain or flip-averaged), None for raw qualities."""
+        if not self.calibration:
+            return None
+        return self.calibration["flip_average" if self.flip_average else "plain"]
 
     # -- use ---------------------------------------------------------------------------------------------
     def detect(self, depth=None, rgb=None, *, max_grasps: int = 5, depth_scale: float | None = None) -> list[Grasp]:
@@ -129,8 +147,13 @@ class GraspDetector:
         if self.flip_average:  # two calls, not a batch of two: an export may take batch 1 only
             maps = average_with_mirror(maps, self.predict(np.ascontiguousarray(frame.image[None, :, ::-1])))
         one = {k: np.asarray(v)[0] for k, v in maps.items()}
-        in_input = decode_maps(one, max_grasps=int(max_grasps), min_distance=self.peak_spacing,
-                               threshold=self.threshold)
+        calibration = self.quality_calibration
+        floor = self.threshold if calibration is None else calibration.raw_threshold(self.threshold)
+        in_input = [] if floor == np.inf else decode_maps(one, max_grasps=int(max_grasps),
+                                                            min_distance=self.peak_spacing, threshold=floor)
+        if calibration is not None:  # monotone: the same peaks in the same order, qualities as probabilities
+            in_input = [g for g in (dataclasses.replace(g, quality=calibration(g.quality)) for g in in_input)
+                        if g.quality >= self.threshold]
         grasps = sorted(to_frame(in_input, frame.matrix), key=lambda g: -g.quality)
         return Detection(grasps=grasps, frame=frame, maps=one)
 

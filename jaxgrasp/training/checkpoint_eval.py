@@ -74,6 +74,9 @@ def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", s
 
         metrics["jacquard_output"] = str(write_jacquard_output(jacquard_output, reader, records, config))
     metrics["per_image_top1"] = [bool(r["top1"]) for r in records]
+    metrics["per_image_name"] = [reader.names[r["index"]] for r in records]
+    # the best grasp's quality (None: no peak above the decoder's floor), what jaxgrasp.calibration fits
+    metrics["per_image_quality"] = [float(r["grasps"][0].quality) if r["grasps"] else None for r in records]
     if any("objects" in r for r in records):
         metrics["per_image_objects_top1"] = [r["objects"]["top1"] if "objects" in r else None for r in records]
     return metrics
