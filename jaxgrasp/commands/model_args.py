@@ -26,7 +26,7 @@ SOURCES = {
     "pretrained": "a model shipped with the package, run on --runtime: %s" % ", ".join(names()),
 }
 RUNTIME_CHOICES = ("auto", *RUNTIMES)
-DEFAULT_THRESHOLD = 0.2  # GraspDetector's: GG-CNN's smoothed-quality floor of a peak
+DEFAULT_THRESHOLD = 0.2  # GraspDetector's: GG-CNN's quality floor of a peak; a probability on a calibrated model
 TRAINING_STACK = ("jax", "jaxlib", "flax", "optax", "orbax", "grain")
 
 
@@ -66,8 +66,9 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
                        help="what runs a shipped model (--pretrained): auto (default: the fastest installed, "
                             "onnxruntime then jax), jax, onnxruntime (its shipped ONNX export, no JAX needed)")
     group.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
-                       help="smoothed-quality floor of a grasp (default: %(default)s; --threshold=-inf keeps every "
-                            "peak)")
+                       help="floor of a grasp's quality (default: %(default)s): for a calibrated shipped model "
+                            "(cbam-aspp-squeezenet-cornell-rgb) its probability of being right by the rectangle "
+                            "metric, else the smoothed quality map's value; --threshold=-inf keeps every peak")
     group.add_argument("--flip-average", action="store_true",
                        help="decode the average of the frame's maps and its mirror image's: two forward passes, "
                             "better placed grasps on the real crops (docs/real-crops.md)")
