@@ -134,7 +134,7 @@ def test_two_processes_equal_one_process_with_two_devices(runs):
     assert [r["epoch"] for r in two["rows"]] == [1, 2, 3] and one["step"] == two["step"] == 9
     losses, params = _max_diffs(one, two)
     print(f"2 processes vs 1 process x 2 devices: max |diff| losses {losses:.3g}, variables {params:.3g}")
-    assert losses < 1e-4 and params < 1e-4
+    assert losses == 0.0 and params == 0.0  # as measured: the same reductions in the same order, bit for bit
     assert "process 1/2" in runs["resumed_log"] and "2 device(s) in 2 processes" in runs["resumed_log"]
     assert runs["resumed_log"].count("epoch 3/3: train loss") == 1  # only process 0 prints
     logs = runs["tmp"] / "killed" / "cornell.logs"
@@ -149,15 +149,29 @@ def test_two_processes_resume_after_one_is_killed(runs):
 
 
 def test_unreachable_coordinator_fails_fast_with_a_clear_error(tmp_path):
+    """`train.pretrain` as a cluster starts it, timed from the command's start to its exit with the libraries
+    already imported (an import takes 2-50 s, however loaded the machine is): the 3 s --init-timeout, then a
+    one-line error, within 30 s; jax.distributed's own wait (minutes) or an ignored timeout would be slower."""
     port = _free_port()  # nobody listens there
-    start = time.monotonic()
-    out = subprocess.run([sys.executable, "-m", "train.pretrain", "--coordinator", f"127.0.0.1:{port}",
-                          "--num-processes", "2", "--process-id", "1", "--init-timeout", "3",
-                          "--outdir", str(tmp_path)], env=_env(1), cwd=REPO, capture_output=True, text=True,
-                         timeout=TIMEOUT)
-    assert out.returncode != 0
+    argv = ["train.pretrain", "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", "1",
+            "--init-timeout", "3", "--outdir", str(tmp_path)]
+    code = f"""
+import runpy, sys, time
+import jax, jaxgrasp.commands.pretrain, jaxgrasp.training.distributed, jaxgrasp.training.loop
+sys.argv = {argv!r}
+start = time.monotonic()
+try:
+    runpy.run_module("train.pretrain", run_name="__main__", alter_sys=True)
+finally:
+    print(f"command seconds: {{time.monotonic() - start:.3f}}", file=sys.stderr)
+"""
+    out = subprocess.run([sys.executable, "-c", code], env=_env(1), cwd=REPO, capture_output=True, text=True,
+                         timeout=min(TIMEOUT, 180))
+    assert out.returncode == 2, out.stderr[-3000:]
     assert f"could not reach the coordinator at 127.0.0.1:{port} within 3 s" in out.stderr, out.stderr[-3000:]
-    assert time.monotonic() - start < TIMEOUT
+    assert "Traceback" not in out.stderr
+    seconds = float(out.stderr.rsplit("command seconds: ", 1)[1])
+    assert 3.0 <= seconds < 30.0, f"{seconds:.1f} s from the command's start to the error"
 
 
 def test_process_group_from_flags_and_environment():
