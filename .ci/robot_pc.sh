@@ -38,14 +38,20 @@ if present:
     sys.exit(f"robot_pc: the robot install pulled {present}")
 print("robot_pc: robot venv has no jax, flax, optax, orbax, grain or torch")
 PY
-cd "$WORK"  # import jaxgrasp and train from the installed package, not the checkout
-$ROBOT -m train.predict --export authors.onnx --depth "$FRAME/pcd0100d.tiff" --rgb "$FRAME/pcd0100r.png" --out predict
-$ROBOT -m train.ros_bag --export authors.onnx --depth "$FRAME/pcd0100d.tiff" --rgb "$FRAME/pcd0100r.png" \
+cd "$WORK"  # import jaxgrasp from the installed package, not the checkout; its console script runs the commands
+JAXGRASP=$WORK/robot/bin/jaxgrasp
+$JAXGRASP predict --export authors.onnx --depth "$FRAME/pcd0100d.tiff" --rgb "$FRAME/pcd0100r.png" --out predict
+$JAXGRASP ros-bag --export authors.onnx --depth "$FRAME/pcd0100d.tiff" --rgb "$FRAME/pcd0100r.png" \
     --demo-bag camera --out grasps --png png
 if rs_error=$($ROBOT -c "import pyrealsense2" 2>&1); then
-    $ROBOT -m train.live --camera software --export authors.onnx --depth "$FRAME/pcd0100d.tiff" \
+    $JAXGRASP live --camera software --export authors.onnx --depth "$FRAME/pcd0100d.tiff" \
         --rgb "$FRAME/pcd0100r.png" --frames 3 --out live
+    # a shipped model by name: its ONNX export, on onnxruntime (no JAX here)
+    $JAXGRASP live --camera software --pretrained squeezenet-cornell-depth --depth "$FRAME/pcd0100d.tiff" \
+        --rgb "$FRAME/pcd0100r.png" --frames 3 --out live-pretrained | grep "on onnxruntime"
 else
     skipped "train.live: pyrealsense2 does not import (libusb-1.0 missing?): ${rs_error##*$'\n'}"
 fi
+$JAXGRASP ros-bag --pretrained squeezenet-cornell-depth --depth "$FRAME/pcd0100d.tiff" --rgb "$FRAME/pcd0100r.png" \
+    --demo-bag camera-pretrained --out grasps-pretrained | grep "on onnxruntime"
 echo "robot_pc: passed in $((SECONDS - start)) s"

@@ -6,6 +6,7 @@ import json
 import math
 import re
 import sys
+import time
 import types
 
 import numpy as np
@@ -323,6 +324,9 @@ def _fake_ros(monkeypatch, T_base_camera):
             log = lambda text, **kw: calls["logs"].append(text)  # noqa: E731
             return types.SimpleNamespace(info=log, warning=log, error=log)
 
+        def destroy_node(self):
+            calls["destroyed"] = True
+
     class Synchronizer:
         def __init__(self, subs, queue_size, slop):
             calls["subscribed"] = [s.topic for s in subs]
@@ -348,7 +352,8 @@ def _fake_ros(monkeypatch, T_base_camera):
     modules = {"rclpy": rclpy, "rclpy.node": rclpy.node, "rclpy.qos": rclpy.qos, "rclpy.time": rclpy.time,
                "rclpy.duration": rclpy.duration,
                "message_filters": types.SimpleNamespace(
-                   Subscriber=lambda node, t, topic, qos_profile: types.SimpleNamespace(topic=topic),
+                   Subscriber=lambda node, t, topic, qos_profile: types.SimpleNamespace(
+                       topic=topic, registerCallback=lambda f: calls.setdefault("alone", {}).__setitem__(topic, f)),
                    ApproximateTimeSynchronizer=Synchronizer),
                "tf2_ros": types.SimpleNamespace(Buffer=Buffer, TransformListener=lambda buffer, node: None)}
     for package in ("sensor_msgs", "geometry_msgs", "std_msgs", "builtin_interfaces", "visualization_msgs"):
@@ -378,9 +383,15 @@ def test_node_publishes_what_the_bag_path_writes(tmp_path, monkeypatch):
     assert calls["subscribed"] == [TOPICS.depth, TOPICS.info, TOPICS.rgb]
     by_topic = {t: x for t, _, x in read_messages(camera)}
     calls["callback"](by_topic[TOPICS.depth], by_topic[TOPICS.info], by_topic[TOPICS.rgb])
+    deadline = time.monotonic() + 30  # the node's worker thread detects and publishes (newest frame wins)
+    while "~/markers" not in calls["published"] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    node.destroy_node()
+    assert calls["destroyed"] and not node.thread.is_alive()
     assert calls["lookups"] == [("table", "camera_color_optical_frame", START)]
     published = {f"/grasp_detector/{t[2:]}": v for t, v in calls["published"].items()}  # ~/grasp -> node's name
-    assert set(published) == set(OUTPUT_TOPICS.values()) and node.frames == 1
+    assert set(published) == set(OUTPUT_TOPICS.values()) and node.worker.guard.processed == 1
+    assert list(calls["alone"]) == [TOPICS.depth]  # every depth image is counted, synced or not
     (pose,), (poses,), (markers,) = (published[OUTPUT_TOPICS[k]] for k in ("pose", "poses", "markers"))
     assert pose.header.frame_id == written[OUTPUT_TOPICS["pose"]].header.frame_id == "table"
     same_poses = [pose.pose] + list(poses.poses)

@@ -15,10 +15,19 @@ image's frame_id). use_tf:=true looks up base_frame <- camera frame in TF2 at th
 eye-in-hand camera moves: the robot driver and the hand-eye result, e.g. a static transform from
 train.calibrate's T_end_cam, put it in TF). base_from_camera:=T.json uses a fixed transform instead.
 
-Parameters: export | ckpt (model; an export runs without JAX), threshold (0.2), max_grasps (5), flip_average
+Parameters: export | ckpt | pretrained (model; an export runs without JAX, a shipped model by name on
+`runtime`: auto, the fastest installed, or jax / onnxruntime), threshold (0.2), max_grasps (5), flip_average
 (false: also run the mirror image and decode the average, two forward passes), depth_topic, rgb_topic ('' or
 'none' for depth only), info_topic ('' = camera_info beside the depth topic), use_tf (false), base_frame ('':
-the base_from_camera file's, else base_link), base_from_camera (''), sync_slop (0.02 s), tf_timeout (0.1 s).
+the base_from_camera file's, else base_link), base_from_camera (''), sync_slop (0.02 s), tf_timeout (0.1 s),
+frame_timeout (2.0 s; 0: never), on_timeout ('wait' or 'exit').
+
+Keeping up (`jaxgrasp.ros.worker`, `jaxgrasp.stream`): the subscriber callback only hands the synced messages
+to a one-frame slot; one worker thread detects on the newest frame and drops the ones it had no time for
+(counted), so nothing queues and a frame's grasps are at most about two detections old. A frame of zeros or
+NaNs, a wrong encoding, a missing camera info, a stamp older than the last frame's, a missing transform or a
+detector exception skips that frame with one log line and a count; a camera silent for frame_timeout seconds
+is one line, then a wait or (on_timeout:=exit) the node's exit with status 1.
 
 rclpy, message_filters, tf2_ros and the message packages come from the ROS 2 installation (source its
 setup.bash in the environment where jaxgrasp is installed); they are imported when the node starts.
@@ -27,20 +36,22 @@ setup.bash in the environment where jaxgrasp is installed); they are imported wh
 from __future__ import annotations
 
 import sys
-import time
+import threading
 
 from jaxgrasp.ros.pipeline import DEFAULT_DEPTH_TOPIC, DEFAULT_RGB_TOPIC, NODE_NAME, GraspSettings, Topics
 
 PARAMETERS = {  # name: default (the type follows the default)
-    "export": "", "ckpt": "", "threshold": 0.2, "max_grasps": 5, "flip_average": False,
-    "depth_topic": DEFAULT_DEPTH_TOPIC, "rgb_topic": DEFAULT_RGB_TOPIC, "info_topic": "",
+    "export": "", "ckpt": "", "pretrained": "", "runtime": "auto", "threshold": 0.2, "max_grasps": 5,
+    "flip_average": False, "depth_topic": DEFAULT_DEPTH_TOPIC, "rgb_topic": DEFAULT_RGB_TOPIC, "info_topic": "",
     "use_tf": False, "base_frame": "", "base_from_camera": "", "sync_slop": 0.02, "tf_timeout": 0.1,
+    "frame_timeout": 2.0, "on_timeout": "wait",
 }
 
 
 def make_node(detector=None, *, node_name: str = NODE_NAME, **node_options):
     """The node (an rclpy Node); `detector` overrides the export/ckpt parameters (tests, embedding)."""
     import message_filters
+    import rclpy
     import rclpy.duration
     import rclpy.node
     import rclpy.qos
@@ -50,7 +61,7 @@ def make_node(detector=None, *, node_name: str = NODE_NAME, **node_options):
     from visualization_msgs.msg import MarkerArray
 
     from jaxgrasp.ros.messages import RclpyFactory, transform_to_matrix
-    from jaxgrasp.ros.pipeline import process_messages
+    from jaxgrasp.ros.worker import FrameWorker
 
     class GraspDetectorNode(rclpy.node.Node):
         def __init__(self):
@@ -63,7 +74,8 @@ def make_node(detector=None, *, node_name: str = NODE_NAME, **node_options):
                 from jaxgrasp.commands.model_args import ModelChoice, build_detector
 
                 self.detector = build_detector(ModelChoice(ckpt=p["ckpt"] or None, export=p["export"] or None,
-                                                           threshold=float(p["threshold"]),
+                                                           pretrained=p["pretrained"] or None,
+                                                           runtime=p["runtime"], threshold=float(p["threshold"]),
                                                            flip_average=bool(p["flip_average"])))
             else:
                 self.detector = detector
@@ -90,8 +102,16 @@ def make_node(detector=None, *, node_name: str = NODE_NAME, **node_options):
             if self.topics.rgb:
                 subs.append(message_filters.Subscriber(self, Image, self.topics.rgb, qos_profile=qos))
             self.sync = message_filters.ApproximateTimeSynchronizer(subs, queue_size=10, slop=float(p["sync_slop"]))
-            self.sync.registerCallback(self.on_frame)
-            self.frames, self.busy, self.started = 0, 0.0, time.monotonic()
+            self.worker = FrameWorker(self.detector, self.factory, publish=self.publish, log=self.get_logger().info,
+                                      topics=self.topics, settings=self.settings,
+                                      base_from_camera=self.base_from_camera,
+                                      frame_timeout=float(p["frame_timeout"]), on_timeout=p["on_timeout"])
+            subs[0].registerCallback(self.worker.saw_depth)
+            self.sync.registerCallback(self.worker.offer)
+            self.stop = threading.Event()
+            self.outcome = "stopped"
+            self.thread = threading.Thread(target=self.work, name="grasp_detector-worker", daemon=True)
+            self.thread.start()
             where = (f"{self.settings.base_frame} (TF)" if p["use_tf"] else self.settings.base_frame
                      if self.T_fixed is not None else "the camera frame")
             rgb = f" + {self.topics.rgb}" if self.topics.rgb else ""
@@ -107,33 +127,23 @@ def make_node(detector=None, *, node_name: str = NODE_NAME, **node_options):
                                                 rclpy.time.Time.from_msg(depth_msg.header.stamp), timeout=timeout)
             return transform_to_matrix(t.transform)
 
-        def on_frame(self, depth_msg, info_msg, rgb_msg=None):
-            log = self.get_logger()
-            try:
-                T = self.base_from_camera(depth_msg)
-            except Exception as exc:  # tf2 lookup, extrapolation, connectivity errors
-                log.warning(f"no transform {self.settings.base_frame} <- {depth_msg.header.frame_id}: {exc}",
-                            throttle_duration_sec=5.0)
-                return
-            start = time.perf_counter()
-            try:
-                out = process_messages(self.detector, self.factory, depth_msg, info_msg, rgb_msg, topics=self.topics,
-                                       settings=self.settings, T_base_camera=T)
-            except ValueError as exc:  # RosMessageError, FrameError: the text names the topic and the message
-                log.error(str(exc), throttle_duration_sec=5.0)
-                return
-            self.busy += time.perf_counter() - start
+        def publish(self, out):
             if out.pose is not None:
                 self.pub_pose.publish(out.pose)
             self.pub_poses.publish(out.poses)
             self.pub_markers.publish(out.markers)
-            self.frames += 1
-            if self.frames % 30 == 1:
-                wall = time.monotonic() - self.started
-                best = out.located.poses[0] if out.located.poses else None
-                log.info(f"{self.frames} frames, {self.frames / max(wall, 1e-9):.1f} frames/s "
-                         f"({1000 * self.busy / self.frames:.0f} ms each); best: "
-                         + (f"{best.position.round(3).tolist()} m, quality {best.quality:.2f}" if best else "none"))
+
+        def work(self):
+            self.outcome = self.worker.run(self.stop)
+            self.get_logger().info(f"{self.outcome}: {self.worker.summary()}")
+            if self.outcome == "timeout":
+                rclpy.try_shutdown()  # ends spin in main(), which exits with status 1
+
+        def destroy_node(self):
+            self.stop.set()
+            self.worker.close()
+            self.thread.join(timeout=5.0)
+            return super().destroy_node()
 
     return GraspDetectorNode()
 
@@ -141,6 +151,7 @@ def make_node(detector=None, *, node_name: str = NODE_NAME, **node_options):
 def main(argv=None) -> int:
     try:
         import rclpy
+        import rclpy.executors
     except ImportError:
         print("jaxgrasp.ros.node needs a ROS 2 installation (rclpy): source /opt/ros/<distro>/setup.bash in the "
               "environment where jaxgrasp is installed; without ROS, python -m train.ros_bag runs the same "
@@ -153,11 +164,13 @@ def main(argv=None) -> int:
         rclpy.spin(node)
     except KeyboardInterrupt:
         pass
+    except rclpy.executors.ExternalShutdownException:  # the worker's on_timeout: exit
+        pass
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return 1 if node is not None and node.outcome == "timeout" else 0
 
 
 if __name__ == "__main__":

@@ -15,8 +15,9 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 
-PARAMETERS = ("export", "ckpt", "threshold", "max_grasps", "flip_average", "depth_topic", "rgb_topic", "info_topic",
-              "use_tf", "base_frame", "base_from_camera", "sync_slop", "tf_timeout")
+PARAMETERS = ("export", "ckpt", "pretrained", "runtime", "threshold", "max_grasps", "flip_average", "depth_topic",
+              "rgb_topic", "info_topic", "use_tf", "base_frame", "base_from_camera", "sync_slop", "tf_timeout",
+              "frame_timeout", "on_timeout")
 
 
 def _node(context):
