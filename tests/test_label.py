@@ -82,8 +82,19 @@ def test_what_the_page_saves_the_cornell_reader_reads_back_exactly(client, folde
         assert (got["x"], got["y"], got["angle"], got["width"], got["length"], got["object_id"]) == (
             g.x, g.y, g.angle, g.width, g.length, oid)
     assert client.get("/api/frames").get_json()["counts"]["labelled"] == 1
+    # saving the grasps back as they were read (the page does at every change) leaves their rectangles alone
+    written = (folder / "pcd0001cpos.txt").read_bytes()
+    moved = dict(again["grasps"][1], x=again["grasps"][1]["x"] + 1)
+    r = put(client, "pcd0001", {"version": 1, "grasps": [again["grasps"][0], moved, again["grasps"][2]],
+                                "negatives": again["negatives"]})
+    lines = (folder / "pcd0001cpos.txt").read_bytes().splitlines()
+    assert lines[:4] == written.splitlines()[:4] and lines[8:] == written.splitlines()[8:]
+    assert lines[4:8] != written.splitlines()[4:8]
+    np.testing.assert_allclose(CornellReader(folder).load(0).rectangles[1], want[1] + [1, 0], atol=1e-9)
+    r = put(client, "pcd0001", {"version": 2, "grasps": again["grasps"], "negatives": again["negatives"]})
+    assert r.status_code == 200
     # deleting every grasp removes the frame from the data set again
-    r = put(client, "pcd0001", {"version": 1, "grasps": [], "negatives": []})
+    r = put(client, "pcd0001", {"version": 3, "grasps": [], "negatives": []})
     assert r.get_json()["state"] == "not labelled"
     assert not (folder / "pcd0001cpos.txt").exists() and not (folder / "pcd0001cpos_ids.txt").exists()
 

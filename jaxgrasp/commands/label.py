@@ -36,8 +36,9 @@ def parser() -> argparse.ArgumentParser:
                    help="pretrained:NAME, a checkpoint folder, an export file, or none (default: the shipped model "
                         "that fits the frames)")
     p.add_argument("--proposals", type=int, default=5, help="the model's grasps shown per frame (default: 5)")
-    p.add_argument("--threshold", type=float, default=0.2,
-                   help="quality floor of a proposal (default: %(default)s)")
+    p.add_argument("--threshold", type=float, default=0.1,
+                   help="quality floor of a proposal (default: %(default)s, below detection's: a poor proposal "
+                        "costs one key to reject)")
     p.add_argument("--port", type=int, default=8765, help="port (default: %(default)s; 0: any free port)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default: %(default)s, this machine only)")

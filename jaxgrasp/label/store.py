@@ -204,7 +204,15 @@ class FrameStore:
         for suffix, items in (("cpos.txt", grasps), ("cneg.txt", negatives)):
             path = frame.path(suffix)
             if items:
-                rects = corners(*np.array([[g[k] for k in GRASP_FIELDS] for g in items], dtype=np.float64).T)
+                # A grasp sent back as it was read keeps its rectangle to the bit (corners -> grasp -> corners
+                # would move it by rounding at every save); a changed or new one gets the corners of its grasp.
+                kept = {}
+                if path.is_file():
+                    for rect in read_rectangles(path)[0]:
+                        g = Grasp.from_rectangle(rect)
+                        kept[tuple(getattr(g, k) for k in GRASP_FIELDS)] = rect
+                rects = np.array([kept.get(key) if key in kept else corners(*key)[0]
+                                  for key in (tuple(g[k] for k in GRASP_FIELDS) for g in items)])
                 _atomic_write(path, lambda p, r=rects: write_rectangles(p, r))
             else:
                 path.unlink(missing_ok=True)
