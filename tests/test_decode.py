@@ -208,3 +208,85 @@ def test_flip_average_of_a_true_mirror_image_is_the_maps_themselves():
     mixed = flip_average({"sin": const, "cos": const}, {"sin": const, "cos": const})
     np.testing.assert_allclose(mixed["sin"], 0.0)
     np.testing.assert_allclose(mixed["cos"], 0.5)
+
+
+def test_flip_average_is_the_float64_mean_and_the_log_of_the_mean_probabilities():
+    """The average is taken in float64 whatever the maps' dtype (a float32 sum loses the bits the tie rule
+    reads), and the class logits come out as the log of the averaged probabilities (a softmax of them is the
+    average, and so is their exp), also for logits far from 0: a pixel 800 above, an image 1000 below."""
+    rng = np.random.default_rng(4)
+    maps = {k: rng.uniform(0, 1, (2, 6, 7, 1)).astype(np.float32) for k in ("quality", "cos", "sin", "width")}
+    mirror = {k: rng.uniform(0, 1, (2, 6, 7, 1)).astype(np.float32) for k in maps}
+    out = flip_average(maps, mirror)
+    for k, v in out.items():
+        b = np.asarray(mirror[k], np.float64)[:, :, ::-1]
+        want = (np.asarray(maps[k], np.float64) + (-b if k == "sin" else b)) / 2
+        assert v.dtype == np.float64 and np.array_equal(v, want), k
+    logits, other = rng.normal(size=(2, 2, 6, 7, NUM_ANGLE_CLASSES)) * 3
+
+    def softmax(x):
+        e = np.exp(x - x.max(-1, keepdims=True))
+        return e / e.sum(-1, keepdims=True)
+
+    want = (softmax(logits) + softmax(other)[:, :, ::-1][..., mirrored_classes()]) / 2
+    far, other_far = logits.copy(), other.copy()
+    far[0, 0, 0] += 800.0  # a softmax does not change when a pixel's logits all move together
+    far[1] -= 1000.0
+    other_far[0, 3, 2] -= 900.0
+    for a, b in ((logits, other), (far, other_far)):
+        got = flip_average({"angle_logits": a}, {"angle_logits": b})["angle_logits"]
+        assert np.isfinite(got).all()
+        np.testing.assert_allclose(np.exp(got), want, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("input_size, crop_size, expected", [
+    (300, 300, 20), (300, None, 20), (224, 224, 20), (64, 200, 6), (96, 240, 8), (33, 100, 7), (128, 320, 8),
+    (8, 600, 1)])
+def test_decode_distance_is_gg_cnns_20_px_at_300_scaled_to_the_input(input_size, crop_size, expected):
+    from jaxgrasp.decode import decode_distance
+
+    assert decode_distance(input_size, crop_size) == expected
+
+
+def test_decode_grasps_defaults_are_gg_cnns():
+    """One grasp, peaks more than 20 px apart, quality strictly above 0.2, none within 20 px of the border."""
+    q = np.zeros((100, 100))
+    q[40, 40], q[40, 61], q[19, 70], q[70, 70] = 0.9, 0.8, 0.95, 0.2
+    angle, width = np.zeros_like(q), np.full_like(q, 30.0)
+    at = lambda grasps: [(g.y, g.x) for g in grasps]  # noqa: E731
+    assert at(decode_grasps(q, angle, width)) == [(40, 40)]  # the 0.95 at row 19 is in the border
+    assert at(decode_grasps(q, angle, width, max_grasps=5)) == [(40, 40), (40, 61)]  # 21 px apart: both
+    assert at(decode_grasps(q, angle, width, max_grasps=5, exclude_border=False)) == [(19, 70), (40, 40), (40, 61)]
+    assert at(decode_grasps(q, angle, width, max_grasps=5, exclude_border=True)) == [(40, 40), (40, 61)]
+
+
+def test_decode_grasps_names_the_map_of_a_bad_shape():
+    good, bad = np.zeros((8, 8)), np.zeros((2, 8, 8))
+    for name, maps in (("quality", (bad, good, good)), ("angle", (good, bad, good)), ("width", (good, good, bad))):
+        with pytest.raises(ValueError, match=rf"^map '{name}': expected shape \(H, W\) or \(H, W, 1\)"):
+            decode_grasps(*maps)
+    with pytest.raises(ValueError, match=r"^maps differ in shape: quality \(8, 8\), angle \(8, 9\), width \(8, 8\)$"):
+        decode_grasps(good, np.zeros((8, 9)), good)
+
+
+def test_reported_quality_is_clipped_below_too():
+    """With the threshold off (the robot tests' -inf), a negative peak is reported as quality 0."""
+    q = np.full((60, 60), -0.5)
+    q[30, 30] = -0.1
+    (g,) = decode_grasps(q, np.zeros_like(q), np.full_like(q, 30.0), threshold=-np.inf)
+    assert (g.y, g.x, g.quality) == (30, 30, 0.0)
+
+
+def test_foreground_probability_is_float64_and_stable_far_from_0():
+    rng = np.random.default_rng(5)
+    logits = (rng.normal(size=(2, 5, 6, NUM_ANGLE_CLASSES)) * 4).astype(np.float32)
+    wide = logits.astype(np.float64)
+    e = np.exp(wide - wide.max(-1, keepdims=True))
+    want = e[..., 1:].sum(-1) / e.sum(-1)
+    got = foreground_probability(logits)
+    assert got.dtype == np.float64
+    np.testing.assert_allclose(got, want, rtol=1e-14, atol=0)  # computed in float64, not in the input's float32
+    far = wide.copy()
+    far[0, 0, 0] += 800.0  # a pixel's logits all moved together: the same probabilities
+    far[1] -= 1000.0
+    np.testing.assert_allclose(foreground_probability(far), want, rtol=1e-12, atol=0)
