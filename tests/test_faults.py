@@ -12,6 +12,7 @@ import argparse
 import json
 import os
 import pathlib
+import re
 import shutil
 import signal
 import subprocess
@@ -20,6 +21,7 @@ import sys
 import jax
 import numpy as np
 import pytest
+from needs import absent
 
 from jaxgrasp.checkpoint import CheckpointStore, read_checkpoint
 from jaxgrasp.data.synthetic import generate_dataset
@@ -125,25 +127,27 @@ def _command(args, env_extra) -> subprocess.CompletedProcess:
                           text=True, timeout=600)
 
 
-# (fault, expected exit status, the latest checkpoint left)
+# (fault, expected exit status, the latest checkpoint left: the steps it may be). Epochs end at steps 3, 6, 9.
 KILLS = {
-    "SIGKILL during a step": ("step:5:SIGKILL", -signal.SIGKILL, 3),
-    "SIGKILL during a save": ("save:2:SIGKILL", -signal.SIGKILL, 3),  # epoch 2's row is written, its step not
-    "SIGTERM to the command": ("step:4:SIGTERM", 128 + signal.SIGTERM, 4),
+    "SIGKILL during a step": ("step:5:SIGKILL", -signal.SIGKILL, (3,)),
+    # the 2nd save is step 6's, written asynchronously: the kill lands while it is written (its row is in the
+    # log, the step is not: 3 is the latest) or just after it finished (6); never a damaged 6
+    "SIGKILL during a save": ("save:2:SIGKILL", -signal.SIGKILL, (3, 6)),
+    "SIGTERM to the command": ("step:4:SIGTERM", 128 + signal.SIGTERM, (4,)),
 }
 
 
 @pytest.mark.parametrize("case", KILLS)
 def test_a_killed_command_resumes_bit_exact(case, data_root, tmp_path, reference):
-    spec, status, latest = KILLS[case]
+    spec, status, steps = KILLS[case]
     proc = _command(_argv(data_root, tmp_path), {preemption.FAULT_ENV: spec})
     assert proc.returncode == status, proc.stderr[-3000:]
     if status > 0:  # preempted: one line saying where the checkpoint is and how to go on
         assert "Traceback" not in proc.stderr
-        assert f"SIGTERM: stopped at a step boundary; checkpoint {latest} (epoch 2, batch 1 of 3)" in proc.stderr
+        assert f"SIGTERM: stopped at a step boundary; checkpoint {steps[0]} (epoch 2, batch 1 of 3)" in proc.stderr
         assert "--resume" in proc.stderr
     with CheckpointStore(tmp_path / "cornell.ckpt", read_only=True) as store:
-        assert store.latest_step() in (latest, 6 if "save" in case else latest)  # the save may have finished
+        assert store.latest_step() in steps and store.newest_readable_step() == store.latest_step()
     from train import pretrain
 
     _assert_equals_reference(pretrain.main(_argv(data_root, tmp_path, "--resume")), reference)
@@ -215,10 +219,10 @@ def small_disk(tmp_path):
     mount = tmp_path / "disk"
     mount.mkdir()
     if os.geteuid() != 0 or not shutil.which("mount"):
-        pytest.skip("mounting a tmpfs needs root")
+        absent("the full-disk case mounts a small tmpfs, which needs root and mount(8)")
     proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(mount)], capture_output=True)
     if proc.returncode:
-        pytest.skip(f"mounting a tmpfs is not permitted here: {proc.stderr.decode().strip()}")
+        absent(f"the full-disk case: mounting a tmpfs is not permitted here: {proc.stderr.decode().strip()}")
     yield mount
     subprocess.run(["umount", str(mount)], check=False)
 
@@ -249,9 +253,12 @@ def test_a_full_disk_is_one_line_and_keeps_the_earlier_step(small_disk):
 def test_a_run_refused_at_start_leaves_the_earlier_run_in_place(data_root, tmp_path):
     config = _config(data_root, tmp_path, "--epochs", "1", "--batches-per-epoch", "1")
     loop.fit(config, say=_quiet)
-    for bad in (["--input-size", "7"], ["--crop-size", "1000"], ["--freeze", "nosuchlayer"],
-                ["--init", str(tmp_path / "nothing.ckpt")]):
-        with pytest.raises(ValueError):
+    refusals = {("--input-size", "7"): "--input-size must be at least 8",
+                ("--crop-size", "1000"): "--crop-size 1000 is larger than the frames of --dataset cornell",
+                ("--freeze", "nosuchlayer"): "--freeze 'nosuchlayer' matches none of the network's",
+                ("--init", str(tmp_path / "nothing.ckpt")): "nothing.ckpt: no such checkpoint directory"}
+    for bad, expected in refusals.items():
+        with pytest.raises(ValueError, match=re.escape(expected)):
             loop.fit(_config(data_root, tmp_path, "--epochs", "1", "--batches-per-epoch", "1", *bad), say=_quiet)
         assert not list(tmp_path.glob("*.old-*")), bad
     assert CheckpointStore(config.ckpt_dir, read_only=True).latest_step() == 1
@@ -284,7 +291,8 @@ def test_a_bad_validation_sample_is_skipped_counted_once_and_a_failure_saves_fir
     strict = _config(root, tmp_path / "b", "--epochs", "1", "--val-batches", "10", "--max-bad-fraction", "0")
     from jaxgrasp.data.pipeline import TooManyBadSamplesError
 
-    with pytest.raises(TooManyBadSamplesError):
+    with pytest.raises(TooManyBadSamplesError, match=r"^1 of \d+ samples failed to load, more than "
+                                                     r"max_bad_fraction=0(\.0)? allows"):
         loop.fit(strict, say=_quiet)
     with CheckpointStore(strict.ckpt_dir, read_only=True) as store:  # the epoch's training was saved first
         assert store.latest_step() == 3 and store.read_json("data")["epoch_batches"] == 3
