@@ -105,6 +105,9 @@ nav:
       - jaxgrasp.robot: api/robot.md
       - jaxgrasp.ros: api/ros.md
       - jaxgrasp.realsense: api/realsense.md
+      - jaxgrasp.capture and jaxgrasp.label: api/label.md
+      - jaxgrasp.capture, jaxgrasp.label: api/label.md
       - jaxgrasp.sim: api/sim.md
       - jaxgrasp.torch: api/torch.md
-      - jaxgrasp.errors and jaxgrasp.runtime: api/errors-runtime.md
+      - jaxgrasp.commands: api/commands.md
+      - jaxgrasp.errors, runtime, figures: api/errors-runtime.md

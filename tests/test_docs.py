@@ -31,7 +31,8 @@ API = {"detect": "GraspDetector", "checkpoint": "read_checkpoint", "transfer": "
        "data.cornell": "CornellReader", "training": None, "training.config": "TrainConfig", "training.loop": "fit",
        "robot": None, "robot.chain": "pixel_grasp_in_base", "export": "export_checkpoint",
        "export_runtime": "load_export", "ros": None, "ros.pipeline": "process_messages", "frames": "InputSpec",
-       "decode": None, "grasp": None, "realsense": None, "torch": None, "sim": None}
+       "decode": None, "grasp": None, "realsense": None, "torch": None, "sim": None, "label.store": None,
+       "commands.pretrain": None, "commands.predict": None}
 
 
 def _build(out: pathlib.Path) -> subprocess.CompletedProcess:
