@@ -105,7 +105,6 @@ nav:
       - jaxgrasp.robot: api/robot.md
       - jaxgrasp.ros: api/ros.md
       - jaxgrasp.realsense: api/realsense.md
-      - jaxgrasp.capture and jaxgrasp.label: api/label.md
       - jaxgrasp.capture, jaxgrasp.label: api/label.md
       - jaxgrasp.sim: api/sim.md
       - jaxgrasp.torch: api/torch.md
