@@ -141,7 +141,7 @@ def test_rgb_model_grasps_the_real_cornell_frame_of_a_validation_source(real_dat
 
 
 @pytest.mark.slow
-def test_predict_runs_a_shipped_model_by_name_on_a_real_photograph(real_data, tmp_path, capsys):
+def test_predict_runs_a_shipped_model_by_name_on_a_real_photograph(real_data, rgb_detector, tmp_path, capsys):
     from train import predict
 
     rc = predict.main(["--pretrained", "cbam-aspp-squeezenet-cornell-rgb", "--rgb",
@@ -149,11 +149,25 @@ def test_predict_runs_a_shipped_model_by_name_on_a_real_photograph(real_data, tm
     out = capsys.readouterr().out
     assert rc == 0 and "320-px centre crop resized to 128 px (rgb)" in out, out
     record = json.loads((tmp_path / "pcd0100r.grasps.json").read_text())
-    assert record["grasps"] and (tmp_path / "pcd0100r.grasps.png").stat().st_size > 10_000
+    from jaxgrasp.data.cornell import CornellReader
+    from jaxgrasp.data.images import read_rgb
+    from jaxgrasp.grasp import Grasp, grasp_correct
+
+    # the command's grasps are the detector's on the same photograph, and the best one is right
+    want = rgb_detector.detect(rgb=read_rgb(real_data / "cornell" / "01" / "pcd0100r.png"), max_grasps=5)
+    assert len(record["grasps"]) == len(want) > 0
+    for got, g in zip(record["grasps"], want):
+        assert [got[k] for k in ("x", "y", "angle", "width", "length", "quality")] == pytest.approx(
+            [g.x, g.y, g.angle, g.width, g.length, g.quality], abs=1e-6)
+    labels = CornellReader(real_data / "cornell", use_depth=False, use_rgb=True)
+    best = Grasp(**{k: record["grasps"][0][k] for k in ("x", "y", "angle", "width", "length", "quality")})
+    assert grasp_correct(best, labels[labels.names.index("01/pcd0100")].rectangles)
+    assert record["frame_shape"][:2] == [480, 640]
+    assert read_rgb(tmp_path / "pcd0100r.grasps.png").shape == (480, 640, 3)  # the photograph, drawn on
 
 
 @pytest.mark.slow
-def test_quickstart_notebook_runs_top_to_bottom(real_data, tmp_path, monkeypatch):
+def test_quickstart_notebook_runs_top_to_bottom(real_data, rgb_detector, tmp_path, monkeypatch):
     """notebooks/quickstart.ipynb: a shipped model by name on a real frame (grasps and maps drawn), a few
     fine-tuning steps from it on real crops, an ONNX export that runs without JAX."""
     nbformat = pytest.importorskip("nbformat")
@@ -167,11 +181,41 @@ def test_quickstart_notebook_runs_top_to_bottom(real_data, tmp_path, monkeypatch
     nb = nbformat.read(REPO / "notebooks" / "quickstart.ipynb", as_version=4)
     nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
                             resources={"metadata": {"path": str(REPO)}}).execute()
-    text = "\n".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
-    assert "cbam-aspp-squeezenet-cornell-rgb" in text and "quality" in text
-    assert "crops" in text and "fine-tuned:" in text and "grasps from the export:" in text
-    assert (tmp_path / "detection.png").stat().st_size > 10_000 and (tmp_path / "finetuned.onnx").is_file()
-    assert (tmp_path / "finetuned.ckpt").is_dir()
+    outputs = ["".join(o.get("text", "") for o in c.outputs if o.get("name") == "stdout")
+               for c in nb.cells if c.cell_type == "code"]
+    registry, grasps, finetuned, exported = (text.splitlines() for text in outputs)
+    assert registry == [f"{n}: {m.network['name']}, input {dict(m.input)}, measured {dict(m.accuracy)}"
+                        for n, m in ((n, pretrained.get(n)) for n in pretrained.names())]
+
+    # the notebook's grasps are the shipped model's on pcd0100 (printed rounded), and the best one is right
+    import re
+
+    from jaxgrasp.data.cornell import CornellReader
+    from jaxgrasp.detect import GraspDetector
+    from jaxgrasp.export import TOLERANCE
+    from jaxgrasp.grasp import grasp_correct
+
+    reader = CornellReader(real_data / "cornell", use_depth=False, use_rgb=True)
+    sample = reader[reader.names.index("01/pcd0100")]
+    want = rgb_detector.detect_frame(rgb=sample.rgb, max_grasps=3).grasps
+    n = r"([-+]?[0-9.]+)"
+    pattern = re.compile(rf"centre \({n}, {n}\) px, angle {n} deg, opening {n} px, quality {n}")
+    assert len(grasps) == len(want) > 0 and grasp_correct(want[0], sample.rectangles)
+    for line, g in zip(grasps, want):
+        x, y, angle, width, quality = map(float, pattern.fullmatch(line).groups())
+        assert [x, y, angle, width] == pytest.approx([g.x, g.y, np.degrees(g.angle), g.width], abs=0.5 + 1e-6), line
+        assert quality == pytest.approx(g.quality, abs=0.005 + 1e-9), line
+
+    crops = sorted((real_data / "cornell-crops-train" / "Annotations").glob("pcd010[0-3]r_*.txt"))
+    assert finetuned[0] == f"{len(crops)} crops" and len(crops) > 4
+    assert finetuned[-1] == f"fine-tuned: {tmp_path / 'finetuned.ckpt'}" and (tmp_path / "finetuned.ckpt").is_dir()
+    diff = float(re.search(r"max abs difference to JAX ([0-9.e+-]+)\)", exported[0]).group(1))
+    assert exported[0].startswith(f"wrote {tmp_path / 'finetuned.onnx'} ") and diff <= TOLERANCE
+    robot = GraspDetector.from_export(tmp_path / "finetuned.onnx")
+    assert exported[1] == f"grasps from the export: {len(robot.detect(rgb=sample.rgb, max_grasps=3))}"
+    from jaxgrasp.data.images import read_rgb
+
+    assert read_rgb(tmp_path / "detection.png").ndim == 3  # the figure the cell drew, readable
 
 
 def test_every_entry_point_takes_a_shipped_model_by_name(cache, tmp_path, capsys):
@@ -223,6 +267,12 @@ def test_reproduce_trains_a_seed_once_then_scores_it_again(real_data, tmp_path, 
     rescored = json.loads((tmp_path / "reproduce.json").read_text())["seeds"]["0"]
     # the whole by-source validation split (118 sources x 4 crops), not the 2 batches the quick run validated on
     assert rescored["samples"] == 472 and rescored["split"] == "val"
-    assert 0.0 <= rescored["val_accuracy"] <= 1.0
+    from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint
+
+    direct = evaluate_checkpoint(tmp_path / "seed0.ckpt", step="latest", split="val", say=lambda text: None,
+                                 progress=False)
+    for key in ("samples", "val_accuracy", "val_top5_accuracy", "val_top1_angle_ok", "val_top1_place_ok",
+                "per_image_top1"):
+        assert rescored[key] == direct[key], key
     assert rp.verdict(0.86, [0.84, 0.80])[0] and not rp.verdict(0.95, [0.84, 0.83])[0]
     assert "within the seeds' range widened by 2 sd [0.743, 0.897]" in rp.verdict(0.86, [0.84, 0.80])[1]
