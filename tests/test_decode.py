@@ -290,3 +290,26 @@ def test_foreground_probability_is_float64_and_stable_far_from_0():
     far[0, 0, 0] += 800.0  # a pixel's logits all moved together: the same probabilities
     far[1] -= 1000.0
     np.testing.assert_allclose(foreground_probability(far), want, rtol=1e-12, atol=0)
+
+
+def test_decode_maps_defaults_and_width_scale():
+    """decode_maps' defaults are decode_grasps' (GG-CNN's), and its width_scale reaches the width."""
+    q = np.zeros((100, 100))
+    q[60, 40], q[60, 61], q[19, 85] = 10.0, 9.5, 12.0  # smoothed: tops of 0.40, 0.38 and 0.48, 21 px apart
+    maps = {"quality": q, "cos": np.ones_like(q), "sin": np.zeros_like(q), "width": np.full_like(q, 0.2)}
+    at = lambda grasps: [(g.y, g.x) for g in grasps]  # noqa: E731
+    assert at(decode_maps(maps)) == [(60, 40)]
+    assert at(decode_maps(maps, max_grasps=5)) == [(60, 40), (60, 61)]
+    assert at(decode_maps(maps, max_grasps=5, exclude_border=False)) == [(19, 85), (60, 40), (60, 61)]
+    assert decode_maps(maps)[0].width == pytest.approx(0.2 * WIDTH_SCALE, abs=1e-9)
+    assert decode_maps(maps, width_scale=75.0)[0].width == pytest.approx(15.0, abs=1e-9)
+
+
+def test_grasp_maps_errors_name_what_is_missing():
+    q = np.zeros((8, 8))
+    with pytest.raises(ValueError, match=r"map 'width': expected shape"):
+        decode_maps({"width": np.zeros((2, 8, 8)), "angle_logits": np.zeros((8, 8, NUM_ANGLE_CLASSES))})
+    with pytest.raises(KeyError, match=r"decode_maps: maps lack 'quality' \(have \['cos', 'sin', 'width'\]\)"):
+        decode_maps({"cos": q, "sin": q, "width": q})
+    with pytest.raises(KeyError, match=r"maps need 'cos' and 'sin' or 'angle_logits' \(have \['cos', 'quality'"):
+        decode_maps({"quality": q, "cos": q, "width": q})
