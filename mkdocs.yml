@@ -7,7 +7,9 @@ site_description: Planar robotic grasp detection in JAX/Flax, with real document
 docs_dir: docs
 site_dir: site
 # Pages link to each other by relative .md paths, so the same files read on GitHub. Without a site_url the
-# built pages use relative links too, and open from file:// as well as from a server.
+# built pages use relative links too and open from file://, except search: Material runs it in a web worker,
+# which Chromium does not start from file:// (it would fetch a shim from unpkg), so serve the folder for search:
+# `python -m http.server -d site` (tests/test_docs.py does, and checks it answers with the network cut off).
 use_directory_urls: false
 strict: true
 # Generated run records under docs/results/ are data the pages link to, not pages.
