@@ -313,3 +313,25 @@ def test_grasp_maps_errors_name_what_is_missing():
         decode_maps({"cos": q, "sin": q, "width": q})
     with pytest.raises(KeyError, match=r"maps need 'cos' and 'sin' or 'angle_logits' \(have \['cos', 'quality'"):
         decode_maps({"quality": q, "cos": q, "width": q})
+
+
+def test_every_map_is_named_in_its_error_and_the_key_is_float64():
+    from jaxgrasp.decode import quality_key
+
+    good, bad = np.zeros((8, 8)), np.zeros((2, 8, 8))
+    for i, name in enumerate(("quality", "cos", "sin", "width")):
+        maps = [good] * 4
+        maps[i] = bad
+        with pytest.raises(ValueError, match=rf"^map '{name}': expected shape"):
+            smooth_maps(*maps)
+    with pytest.raises(ValueError, match=r"^map 'quality': expected shape"):
+        peak_positions(bad)
+    key = quality_key(np.array([0.5, 0.75], np.float32))
+    assert key.dtype == np.float64 and list(key) == [2.0**23, 0.75 * 2.0**24]
+
+
+def test_peak_positions_defaults_are_gg_cnns():
+    q = np.zeros((100, 100))
+    q[60, 40], q[60, 61], q[19, 85] = 0.9, 0.8, 0.95
+    assert [tuple(p) for p in peak_positions(q)] == [(60, 40)]  # one; the 0.95 at row 19 is in the border
+    assert [tuple(p) for p in peak_positions(q, 5)] == [(60, 40), (60, 61)]  # 21 px apart: both, at 20 px

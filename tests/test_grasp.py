@@ -361,3 +361,20 @@ def test_render_maps_overwrite_clip_and_empty():
     assert empty["quality"].shape == (16, 24) and empty["quality"].sum() == 0 and np.all(empty["cos"] == 1)
     with pytest.raises(ValueError, match="non-finite"):
         render_grasp_maps(np.full((1, 4, 2), np.nan), (16, 16))
+
+
+def test_class_to_angle_takes_whole_floats_and_names_the_bad_classes():
+    """Classes read from a float array (a label file, a network's argmax cast to float) are whole numbers:
+    accepted, odd or even; the error lists up to five bad values, sorted."""
+    assert class_to_angle(3.0) == pytest.approx(math.radians(-70)) and isinstance(class_to_angle(3.0), float)
+    np.testing.assert_allclose(np.degrees(class_to_angle(np.array([1.0, 10.0, 18.0]))), [-90, 0, 80])
+    with pytest.raises(ValueError, match=r"^class_to_angle: classes must be integers 1\.\.18, got 2\.5$"):
+        class_to_angle(2.5)
+    with pytest.raises(ValueError, match=r"^class_to_angle: classes must be in 1\.\.18 \(class 0 is background "
+                                         r"and has no angle\), got \[-1  0 19 20 21\]$"):
+        class_to_angle(np.array([0, 5, 19, -1, 20, 21, 22, 23]))
+
+
+def test_rectangles_to_grasps_names_its_argument():
+    with pytest.raises(ValueError, match=r"^rects: expected an \(N, 4, 2\) array of rectangles or Grasps, got shape"):
+        rectangles_to_grasps(np.zeros((2, 3, 2)))
