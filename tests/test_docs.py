@@ -309,6 +309,17 @@ def test_the_quickstart_runs_as_written(tmp_path, real_data):
     assert list((tmp_path / "grasps-synthetic").glob("*.grasps.json"))
 
 
+def test_the_transfer_pages_surgery_prints_what_the_page_shows(tmp_path):
+    """The parameter-tree example of docs/transfer.md, run as written; its output is the page's text block."""
+    page = (DOCS / "transfer.md").read_text()
+    (code,) = re.findall(r"^```python\n(.*?)^```", page, re.M | re.S)
+    (shown,) = re.findall(r"^```text\n(.*?)^```", page, re.M | re.S)
+    run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=_env(), capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip().splitlines() == shown.strip().splitlines()
+
+
 # ------------------------------------------------------------------------------------------------ the README
 def test_the_readme_is_a_front_door_into_the_site():
     readme = (REPO / "README.md").read_text()
