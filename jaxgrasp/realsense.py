@@ -18,6 +18,8 @@ is imported when a camera is opened, not with this module.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from jaxgrasp.camera_grasps import CameraFrame
@@ -190,8 +192,14 @@ class SoftwareCamera:
             sensor.on_video_frame(f)
 
     def read(self, timeout_ms: int = 2000, tries: int = 4) -> CameraFrame:
-        """The next frame (frames[0], frames[1], ... and round again); the syncer may hand out a lone colour
-        frame first, so this injects the frame again until a frameset holds both streams."""
+        """The next frame (frames[0], frames[1], ... and round again), at most `fps` a second as a camera
+        delivers them; the syncer may hand out a lone colour frame first, so this injects the frame again
+        until a frameset holds both streams."""
+        now = time.monotonic()
+        self._due = max(getattr(self, "_due", now), now - 1.0 / self.fps)  # no burst after a pause
+        if self._due > now:
+            time.sleep(self._due - now)
+        self._due += 1.0 / self.fps
         k = self.index % len(self.frames)
         for _ in range(tries):
             self._inject(k)

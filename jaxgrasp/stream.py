@@ -119,8 +119,9 @@ class FrameGuard:
             n = self.counts[kind]
             self.log(f"skipped a frame ({kind.replace('_', ' ')}, {n} so far): {message}")
 
-    def run(self, stamp_ns: int | None, work: Callable[[], Any]):
-        """work()'s result, or None when the frame was skipped (see the class docstring)."""
+    def run(self, stamp_ns: int | None, work: Callable[[], Any], since_ns: int | None = None):
+        """work()'s result, or None when the frame was skipped (see the class docstring). `since_ns`: what the
+        latency is counted from when the stamps are on another clock (a camera's own), e.g. its arrival."""
         if stamp_ns is not None and self.last_stamp is not None and stamp_ns <= self.last_stamp:
             self.skip("out_of_order", f"stamp {stamp_ns} ns is not after the last processed frame's "
                                       f"{self.last_stamp} ns ({(self.last_stamp - stamp_ns) / 1e6:.1f} ms earlier)")
@@ -143,7 +144,8 @@ class FrameGuard:
         self.processed += 1
         if stamp_ns is not None:
             self.last_stamp = stamp_ns
-            self.latency_ns.append(self.clock() - stamp_ns)
+        if since_ns is not None or stamp_ns is not None:
+            self.latency_ns.append(self.clock() - (stamp_ns if since_ns is None else since_ns))
         return result
 
     @property
@@ -155,6 +157,45 @@ class FrameGuard:
         parts = [f"{self.counts[k]} {SKIP_WORDS[k]}" for k in SKIPS if self.counts[k]]
         return (f"{self.processed} processed, {dropped} dropped (newest wins), {self.skipped} skipped"
                 + (f": {', '.join(parts)}" if parts else ""))
+
+
+class CameraReader:
+    """A thread that reads a camera (`read()`, blocking) as fast as it delivers and offers each frame, with
+    its arrival time (`clock`), to a LatestFrame: the detection loop takes the newest and the rest are dropped.
+    A read that raises (librealsense's "Frame didn't arrive within 5000") is one log line per distinct error
+    and a retry; the loop's own timeout decides when a silent camera ends the run."""
+
+    def __init__(self, read: Callable[[], Any], slot: LatestFrame, log: Callable[[str], Any] = print,
+                 clock: Callable[[], int] = time.monotonic_ns, retry_s: float = 0.05):
+        self.read, self.slot, self.log, self.clock, self.retry_s = read, slot, log, clock, retry_s
+        self.errors = 0
+        self._stop = threading.Event()
+        self._said: set = set()
+        self.thread = threading.Thread(target=self._loop, name="camera-reader", daemon=True)
+
+    def start(self) -> "CameraReader":
+        self.thread.start()
+        return self
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                frame = self.read()
+            except Exception as exc:  # noqa: BLE001 - a camera fault: say it once, keep trying
+                self.errors += 1
+                text = f"{type(exc).__name__}: {exc}"
+                if text not in self._said:
+                    self._said.add(text)
+                    self.log(f"camera read failed ({self.errors} so far), retrying: {text}")
+                self._stop.wait(self.retry_s)
+                continue
+            self.slot.put((self.clock(), frame))
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Stop reading (waits for a read in progress, up to `timeout` s), before the camera itself stops."""
+        self._stop.set()
+        if self.thread.is_alive():
+            self.thread.join(timeout)
 
 
 def percentile_ms(values_ns, q: float) -> float:

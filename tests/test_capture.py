@@ -129,6 +129,8 @@ def test_live_save_on_the_software_camera_keeps_every_frame_headless(tmp_path, c
     assert camera["depth_scale"] == pytest.approx(0.0005) and camera["intrinsics"]["width"] == 640
     from jaxgrasp.data.synthetic import generate_sample
 
-    depth = read_depth(save / "pcd0001d.tiff")  # the second synthetic scene, through z16 units of 0.5 mm
-    truth = np.nan_to_num(generate_sample(1, 0).depth)
-    assert np.median(np.abs(depth - truth)) < 0.00026
+    depth = read_depth(save / "pcd0001d.tiff")  # a synthetic scene, through z16 units of 0.5 mm
+    # the loop detects (and keeps) the newest frame, so which of the 3 scenes the second kept frame shows depends
+    # on timing (issue 30's drop policy): the nearest one
+    error = min(np.median(np.abs(depth - np.nan_to_num(generate_sample(seed, 0).depth))) for seed in range(3))
+    assert error < 0.00026

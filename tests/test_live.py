@@ -5,6 +5,7 @@ the stream, and the grasps are those of the detector run directly on the same fr
 import json
 import signal
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -52,8 +53,11 @@ def test_software_device_frames_carry_their_intrinsics_and_scale_and_give_the_de
     assert result["frames"] == 3 and result["stopped"] == "frame limit" and camera.device is None  # stopped
     records = [json.loads(line) for line in (tmp_path / "grasps.jsonl").read_text().splitlines()]
     assert len(records) == 3 and len(list(tmp_path.glob("frame_*.png"))) == 3
-    for k, (frame, record) in enumerate(zip(seen, records)):
-        depth_m, rgb = frames[k % 2]
+    read_at = {f.stamp_ns: k for k, f in enumerate(seen)}  # the loop takes the newest frame: some may be dropped
+    assert 3 + result["dropped"] <= len(seen) <= 3 + result["dropped"] + 2  # + one left in the slot, one in flight
+    for record in records:
+        k = read_at[record["stamp_ns"]]
+        frame, (depth_m, rgb) = seen[k], frames[k % 2]
         i = frame.intrinsics
         assert (i.width, i.height) == (640, 480)
         np.testing.assert_allclose([i.fx, i.fy, i.cx, i.cy], [K.fx, K.fy, K.cx, K.cy], rtol=1e-6)  # float32 in rs
@@ -113,8 +117,9 @@ def test_ctrl_c_stops_the_loop_cleanly(tmp_path):
                      log=lambda s: None)
     finally:
         signal.signal(signal.SIGINT, previous)
-    assert result["stopped"] == "Ctrl-C" and result["frames"] == 2 and camera.device is None
-    assert len((tmp_path / "grasps.jsonl").read_text().splitlines()) == 2
+    assert result["stopped"] == "Ctrl-C" and result["frames"] <= 3 and camera.device is None
+    # the loop detects on the newest frame (the reader thread may be ahead): every frame it finished is written
+    assert len((tmp_path / "grasps.jsonl").read_text().splitlines()) == result["frames"]
 
 
 @needs_rs
@@ -132,3 +137,93 @@ def test_without_pyrealsense2_the_error_says_how_to_install_it(monkeypatch, caps
     assert main(["--camera", "software", "--export", str(tiny_export())]) == 2
     err = capsys.readouterr().err
     assert "live: error: RealSense cameras need pyrealsense2" in err and "pip install 'jaxgrasp[realsense]'" in err
+
+
+def _prewarmed(detector, frames):
+    detector.detect(depth=frames[0][0], rgb=frames[0][1])  # the first call's start-up is not a frame's time
+    return detector
+
+
+@needs_rs
+def test_bad_frames_and_a_detector_fault_skip_one_frame_each_and_the_loop_goes_on(tmp_path):
+    """Through the software device: a dropout frame of zeros and a detector exception each cost that frame,
+    with one line and a count; the run still ends on its frame limit."""
+    import dataclasses
+
+    from jaxgrasp.realsense import SoftwareCamera
+    from train.live import LiveConfig, run
+
+    good = camera_frames(1)[0][0]
+    frames = [good, (np.zeros_like(good[0]), np.zeros_like(good[1]))]
+    detector = _prewarmed(GraspDetector.from_export(tiny_export(), **ALL_PEAKS), frames)
+    calls = [0]
+
+    def predict(x):
+        calls[0] += 1
+        if calls[0] == 2:
+            raise RuntimeError("onnxruntime: bad allocation")
+        return detector.predict(x)
+
+    camera = SoftwareCamera(frames, K, depth_scale=SCALE, fps=10).start()
+    lines = []
+    result = run(LiveConfig(camera="software", frames=3), dataclasses.replace(detector, predict=predict), camera,
+                 show=False, out=tmp_path, log=lines.append)
+    assert result["stopped"] == "frame limit" and result["frames"] == 3 and camera.device is None
+    assert result["skipped"]["detector_error"] == 1 and result["skipped"]["empty"] >= 1
+    empty = [line for line in lines if line.startswith("live: skipped a frame (empty, 1 so far): frame stamped")]
+    assert len(empty) == 1 and "depth image 640x480 is all zeros or NaNs" in empty[0]
+    assert "live: skipped a frame (detector error, 1 so far): RuntimeError: onnxruntime: bad allocation" in lines
+    assert len((tmp_path / "grasps.jsonl").read_text().splitlines()) == 3
+
+
+@needs_rs
+@pytest.mark.parametrize("policy", ["exit", "wait"])
+def test_a_camera_that_stops_sending_is_a_timeout_then_an_exit_or_a_wait(tmp_path, policy):
+    """librealsense raises "Frame didn't arrive within ..." when a camera stalls: one line for the failed
+    reads, one for the timeout, then the run ends (exit) or waits until frames come again (wait; here they
+    come again once it has said so)."""
+    import dataclasses
+    import threading
+
+    from jaxgrasp.realsense import SoftwareCamera
+    from train.live import LiveConfig, run
+
+    frames = camera_frames(1)[0]
+    detector = _prewarmed(GraspDetector.from_export(tiny_export(), **ALL_PEAKS), frames)
+    camera = SoftwareCamera(frames, K, depth_scale=SCALE, fps=20).start()
+    read, forward, calls, second = camera.read, detector.predict, [0], threading.Event()
+
+    def predict(x):  # the camera stalls once the loop is on its second frame, for 2 s
+        calls[0] += 1
+        if calls[0] == 2:
+            second.set()
+        return forward(x)
+
+    def stalling_read():  # until the loop has said it waits (on_timeout=exit: for good)
+        if second.is_set() and not waited.is_set():
+            time.sleep(0.1)
+            raise RuntimeError("Frame didn't arrive within 100")
+        return read()
+
+    waited = threading.Event()
+    detector = dataclasses.replace(detector, predict=predict)
+    camera.read = stalling_read
+    lines = []
+
+    def log(line):
+        lines.append(line)
+        if line.endswith("waiting (--on-timeout wait)"):
+            waited.set()
+
+    result = run(LiveConfig(camera="software", frames=4, frame_timeout=0.5, on_timeout=policy), detector, camera,
+                 show=False, out=tmp_path, log=log)
+    assert camera.device is None and result["read_errors"] >= 3, lines
+    assert [line for line in lines if "camera read failed" in line] == [
+        "live: camera read failed (1 so far), retrying: RuntimeError: Frame didn't arrive within 100"]
+    silent = [line for line in lines if line.startswith("live: no frame from librealsense software device")]
+    if policy == "exit":
+        assert result["stopped"] == "camera silent" and result["frames"] in (2, 3)  # 3: one read before the stall
+        assert len(silent) == 1 and silent[0].endswith("; stopping (--on-timeout exit)")
+    else:
+        assert result["stopped"] == "frame limit" and result["frames"] == 4
+        assert silent and all(line.endswith("; waiting (--on-timeout wait)") for line in silent), lines

@@ -9,6 +9,12 @@ deprojected into the camera's optical frame (metres; with --base-from-camera, in
 grasps are drawn in a window where a display exists ('q' or Ctrl-C stops), else (or with --out) written to
 DIR as PNGs plus grasps.jsonl (one line per frame). Frames per second are printed once a second.
 
+Keeping up (`jaxgrasp.stream`): a reader thread takes frames as the camera delivers them and the loop detects
+on the newest, dropping those it had no time for (counted, never queued). A frame of zeros or NaNs, a stamp
+older than the last frame's or a detector exception skips that frame with one line and a count; a camera
+silent for --frame-timeout seconds is one line, then the end of the run (--on-timeout exit, exit status 1)
+or a wait (--on-timeout wait).
+
 --save DIR keeps frames as an unlabelled data set for `python -m train.label DIR` (`jaxgrasp.capture`):
 with a window, the frames you keep with 's' (or --save-every N / --save-interval S); without one, every
 frame unless a policy flag says otherwise.
@@ -58,6 +64,8 @@ class LiveConfig:
     save: str | None = None
     save_every: int = 0
     save_interval: float = 0.0
+    frame_timeout: float = 5.0
+    on_timeout: str = "exit"
 
 
 def parse_args(argv=None):
@@ -83,6 +91,10 @@ def parse_args(argv=None):
                    help="JSON of T_base_camera (as train.ros_bag): positions printed in the base frame")
     p.add_argument("--display", choices=("auto", "yes", "no"), default=d.display,
                    help="a window (needs a display and an OpenCV with GUI support; default: %(default)s)")
+    p.add_argument("--frame-timeout", type=float, default=d.frame_timeout,
+                   help="seconds without a frame that count as a silent camera (default: %(default)s)")
+    p.add_argument("--on-timeout", choices=("exit", "wait"), default=d.on_timeout,
+                   help="a silent camera ends the run (exit status 1) or is waited for (default: %(default)s)")
     from jaxgrasp.capture import add_save_arguments
 
     add_save_arguments(p, clock="wall clock")
@@ -170,18 +182,44 @@ def run(cfg: LiveConfig, detector, camera, *, show: bool, out: pathlib.Path | No
     from jaxgrasp.camera_grasps import locate_grasps
     from jaxgrasp.data.images import write_rgb
     from jaxgrasp.detect import draw_detection
+    from jaxgrasp.stream import CameraReader, FrameGuard, LatestFrame, check_not_empty
 
     limit = cfg.frames or (10 if cfg.camera == "software" else 0)
     jsonl = open(out / "grasps.jsonl", "w") if out is not None else None
     frames = grasps = 0
     busy, started, last = 0.0, time.monotonic(), time.monotonic()
     stopped = "frame limit"
+    slot = LatestFrame()
+    guard = FrameGuard(log=lambda line: log(f"live: {line}"), clock=time.monotonic_ns)
+    reader = CameraReader(camera.read, slot, log=lambda line: log(f"live: {line}"))
+
+    def locate(frame):
+        check_not_empty(frame.depth, frame.rgb, where=f"frame stamped {frame.stamp_ns / 1e9:.3f} s")
+        return locate_grasps(detector, frame, T_base_camera=T, base_frame=base_frame, max_grasps=cfg.max_grasps)
+
+    silent_since = time.monotonic()
     try:
+        reader.start()
         while not limit or frames < limit:
-            frame = camera.read()
+            item = slot.take(timeout=min(cfg.frame_timeout, 0.5) if cfg.frame_timeout > 0 else None)
+            if item is None:
+                waited = time.monotonic() - silent_since
+                if cfg.frame_timeout > 0 and waited >= cfg.frame_timeout:
+                    line = f"live: no frame from {camera.name} for {waited:.1f} s"
+                    if cfg.on_timeout == "exit":
+                        log(f"{line}; stopping (--on-timeout exit)")
+                        stopped = "camera silent"
+                        break
+                    log(f"{line}; waiting (--on-timeout wait)")
+                    silent_since = time.monotonic()
+                continue
+            silent_since = time.monotonic()
+            arrived, frame = item
             t0 = time.perf_counter()
-            located = locate_grasps(detector, frame, T_base_camera=T, base_frame=base_frame, max_grasps=cfg.max_grasps)
+            located = guard.run(frame.stamp_ns, lambda frame=frame: locate(frame), since_ns=arrived)
             busy += time.perf_counter() - t0
+            if located is None:
+                continue
             if capture is not None:
                 capture.offer(frame, time.monotonic())
             frames += 1
@@ -214,14 +252,20 @@ def run(cfg: LiveConfig, detector, camera, *, show: bool, out: pathlib.Path | No
     except KeyboardInterrupt:
         stopped = "Ctrl-C"
     finally:
+        reader.stop()
         camera.stop()
         if jsonl is not None:
             jsonl.close()
         if show:
             cv2.destroyAllWindows()
     seconds = time.monotonic() - started
+    from jaxgrasp.stream import percentile_ms
+
     return {"frames": frames, "grasps": grasps, "seconds": seconds, "fps": frames / max(seconds, 1e-9),
-            "detection_ms": 1000 * busy / max(frames, 1), "stopped": stopped,
+            "detection_ms": 1000 * busy / max(frames + guard.skipped, 1), "stopped": stopped,
+            "dropped": slot.dropped, "skipped": dict(guard.counts), "read_errors": reader.errors,
+            "summary": guard.summary(slot.dropped), "latency_ms_median": percentile_ms(guard.latency_ns, 50),
+            "latency_ms_p99": percentile_ms(guard.latency_ns, 99),
             "saved": [] if capture is None else list(capture.saved)}
 
 
@@ -263,11 +307,14 @@ def main(argv=None) -> int:
         print(f"live: error: {exc}", file=sys.stderr)
         return 2
     print(f"live: stopped ({result['stopped']}) after {result['frames']} frames, {result['grasps']} grasps, "
-          f"{result['fps']:.1f} frames/s (detection {result['detection_ms']:.0f} ms a frame)")
+          f"{result['fps']:.1f} frames/s (detection {result['detection_ms']:.0f} ms a frame; arrival to grasps "
+          f"{result['latency_ms_median']:.0f} ms median, {result['latency_ms_p99']:.0f} ms 99th percentile)")
+    print(f"live: {result['summary']}" + (f", {result['read_errors']} failed camera reads"
+                                          if result["read_errors"] else ""))
     if capture is not None:
         print(f"live: kept {len(result['saved'])} frames in {capture.folder}; label them with "
               f"python -m train.label {capture.folder}")
-    return 0
+    return 1 if result["stopped"] == "camera silent" else 0
 
 
 if __name__ == "__main__":
