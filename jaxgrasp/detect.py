@@ -92,7 +92,9 @@ class GraspDetector:
         `runtime`: 'jax' (its weights), 'onnxruntime' (its shipped ONNX export: no JAX needed) or 'auto', the
         fastest one installed (`jaxgrasp.pretrained.pick_runtime`); `source` says which runs."""
         from jaxgrasp.pretrained import pick_runtime, reference, verified_export
+        from jaxgrasp.pretrained.calibration import quality_calibration
 
+        settings.setdefault("calibration", quality_calibration(name))  # on every runtime
         chosen = pick_runtime(name, runtime)
         if chosen != "jax":
             detector = cls.from_export(verified_export(name, chosen), **settings)
