@@ -105,10 +105,16 @@ class GraspDetector:
     @classmethod
     def from_export(cls, path: str | os.PathLike, **settings) -> "GraspDetector":
         """An export of `python -m train.export` (torch state_dict, TorchScript or ONNX) with the input spec
-        its JSON sidecar records. Imports torch (or onnxruntime), never JAX."""
+        its JSON sidecar records (and, for an export of a shipped model, that model's quality calibration).
+        Imports torch (or onnxruntime), never JAX."""
         from jaxgrasp.export_runtime import load_export
+        from jaxgrasp.pretrained import name_of
+        from jaxgrasp.pretrained.calibration import quality_calibration
 
         exported = load_export(path)
+        shipped = name_of(str(exported.sidecar.get("checkpoint", "")))
+        if shipped is not None:
+            settings.setdefault("calibration", quality_calibration(shipped))
         return cls(predict=exported.predict, spec=InputSpec.from_dict(exported.sidecar["input"]),
                    source=f"{os.fspath(path)} ({exported.format})", **settings)
 

@@ -50,18 +50,24 @@ def test_a_tiny_learning_curve_runs_every_arm_and_resumes(tmp_path, monkeypatch)
     names = sorted(p.stem for p in (root / "Annotations").glob("*.txt"))
     (tmp_path / "split.json").write_text(json.dumps(_split(names)))
     argv = ["--quick", "--ks", "2", "--seeds", "0", "--work", "work", "--out", "out", "--dataset-path", str(root),
-            "--split-file", "split.json", "--arms", "scratch", "synthetic-early"]  # synthetic-all: its flags below
+            "--split-file", "split.json", "--arms", "synthetic-early"]  # the other arms: their flags below
     records = lc.main(argv)
-    assert sorted(r["arm"] for r in records) == ["scratch", "synthetic-early"]
+    assert [r["arm"] for r in records] == ["synthetic-early"]
     assert all(r["sources"] == 2 and r["crops"] == 4 and r["test_images"] == 4 for r in records)
     folder = tmp_path / "out" / "samples-16"
     assert (folder / "learning-curve.png").stat().st_size > 5000
     table = (folder / "table.md").read_text()
-    assert "| 2 (4) |" in table and table.count("not run") == 1  # synthetic-all
+    assert "| 2 (4) |" in table and table.count("not run") == 2  # scratch, synthetic-all
     config = json.loads((folder / "runs" / "synthetic-early" / "k2" / "seed0" / "config.json").read_text())
     assert config["config"]["freeze"] == ["early"] and config["config"]["init"].endswith("synthetic-rgb.ckpt")
-    assert json.loads((folder / "runs" / "scratch" / "k2" / "seed0" / "config.json").read_text())["config"]["init"] \
-        is None
+    command, flags = lc.run_argv("scratch", 2, 0, tmp_path / "s.json", tmp_path / "work", tmp_path / "w", str(root),
+                                 lc.Budget(1, 2), quick=True)
+    assert command == "pretrain" and flags[:2] == ["--recipe", "cornell-crops"] and "--init" not in flags
+    from jaxgrasp.commands.pretrain import parse_config
+
+    scratch = parse_config(flags)
+    assert scratch.init is None and not scratch.freeze
+    assert scratch.epochs * scratch.batches_per_epoch * scratch.batch_size == records[0]["samples"] == 16  # one budget
     command, flags = lc.run_argv("synthetic-all", 2, 0, tmp_path / "s.json", tmp_path / "work", tmp_path / "w",
                                  str(root), lc.Budget(1, 2), quick=True)
     assert command == "finetune" and flags[flags.index("--freeze") + 1] == "none"

@@ -2,6 +2,7 @@
 stored map (qualities become probabilities, the threshold a floor on them), and the shipped RGB model's map is
 the one its calibration run measured."""
 
+import importlib.util
 import json
 import pathlib
 
@@ -102,6 +103,7 @@ def test_the_shipped_rgb_model_carries_the_map_its_calibration_run_measured():
 
 @pytest.mark.slow
 def test_the_shipped_detector_reports_calibrated_qualities(tmp_path, monkeypatch):
+    from jaxgrasp import pretrained
     from jaxgrasp.pretrained.calibration import quality_calibration
 
     monkeypatch.setenv("JAXGRASP_CACHE", str(tmp_path / "cache"))
@@ -115,3 +117,7 @@ def test_the_shipped_detector_reports_calibrated_qualities(tmp_path, monkeypatch
     got = detector.detect(rgb=rgb, max_grasps=3)
     assert got and [(g.x, g.y) for g in got] == [(g.x, g.y) for g in raw]
     assert [g.quality for g in got] == pytest.approx([detector.calibration["plain"](g.quality) for g in raw])
+    assert GraspDetector.pretrained(name, runtime="jax").calibration == quality_calibration(name)
+    if importlib.util.find_spec("onnxruntime"):  # the robot PC's runtime, and the shipped export file itself
+        assert GraspDetector.pretrained(name, runtime="onnxruntime").calibration == quality_calibration(name)
+        assert GraspDetector.from_export(pretrained.verified_export(name)).calibration == quality_calibration(name)
