@@ -137,7 +137,7 @@ class GraspDetector:
     def detect(self, depth=None, rgb=None, *, max_grasps: int = 5, depth_scale: float | None = None) -> list[Grasp]:
         """Grasps of one full camera frame, best first: centre (x, y) and opening width in frame pixels,
         angle in radians (GG-CNN's convention), quality the smoothed quality map at the centre (the class head's:
-        its grasp probability, `jaxgrasp.decode.grasp_maps`).
+        its grasp probability, `jaxgrasp.decode.grasp_maps`), mapped through `calibration` where there is one.
 
         `depth`: (H, W) float metres (NaN/0 holes are in-painted); integer or millimetre depth needs
         `depth_scale` (e.g. 0.001). `rgb`: (H, W, 3) uint8 in RGB order. Only the channels the network was
