@@ -15,7 +15,11 @@ Measures, on random weights (speed does not depend on them; the same weights in 
 - `GraspDetector.detect` on a 640x480 frame (when jaxgrasp.detect exists);
 - latency against input size (224, 300, 448, 640x480) for cbam-aspp-squeezenet, batch 1;
 - glibc malloc tuning: child processes with stock glibc, with MALLOC_MMAP_MAX_/MALLOC_TRIM_THRESHOLD_ in the
-  environment, and with `jaxgrasp.runtime.tune_glibc_malloc` (mallopt) in-process.
+  environment, and with `jaxgrasp.runtime.tune_glibc_malloc` (mallopt) in-process;
+- the runtimes a robot PC may run (`--runtimes`, also in the full run; benchmarks/_runtimes.py): the shipped
+  models on JAX (folded), ONNX Runtime float32 and int8, the torch export NCHW and channels_last, each runtime
+  in a child process of its own: network latency and GraspDetector.detect on a real 640x480 frame, and each
+  runtime's top-1 on the real validation crops.
 
 Both libraries share the process and so the allocator (printed); torch.set_num_threads(cores), XLA uses
 its default pool of one thread per core. Writes JSON (default benchmarks/results/inference.json).
@@ -425,11 +429,20 @@ def main(argv=None) -> dict:
     parser.add_argument("--malloc-only", action="store_true", help="run only the malloc comparison")
     parser.add_argument("--detector-only", action="store_true",
                         help="run only the detector's batch-1 latency (the recipe's network, folded, 224 and 300 px)")
+    parser.add_argument("--runtimes", action="store_true",
+                        help="run only the runtimes comparison (each runtime in a child process; with accuracy)")
+    parser.add_argument("--runtime-child", nargs=5, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--malloc-child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--child-network", default=SCALING_NETWORK, help=argparse.SUPPRESS)
     parser.add_argument("--child-size", type=int, default=300, help=argparse.SUPPRESS)
     parser.add_argument("--child-repeats", type=int, default=15, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.runtime_child:  # before torch or JAX start: this process runs one runtime alone
+        from _runtimes import child_main
+
+        kind, name, files, repeats, warmup = args.runtime_child
+        child_main(kind, name, files, int(repeats), int(warmup))
+        return {}
 
     # As the entry points do, before JAX and torch start: one XLA host device per core ('jax-mesh' splits a
     # batch over them; the other JAX rows run on one) and glibc malloc tuned (JAXGRASP_NO_TUNING=1: neither).
@@ -458,7 +471,16 @@ def main(argv=None) -> dict:
         sections[name] = now - mark[0]
         mark[0] = now
 
-    if not args.malloc_only:
+    if args.runtimes or not (args.quick or args.malloc_only or args.detector_only):
+        from _runtimes import print_runtimes, runtimes_section
+
+        print("\n== the shipped models on each runtime, each in its own process ==")
+        result["runtimes"] = runtimes_section(
+            repeats=2 if args.quick else (args.repeats or 40), warmup=1 if args.quick else 5,
+            rounds=1 if args.quick else 2, accuracy=not args.quick, int8=not args.quick)
+        print_runtimes(result["runtimes"])
+        lap("runtimes")
+    if not (args.malloc_only or args.runtimes):
         bench = Bench()
         if not args.detector_only:
             peak = matmul_flops(s.matmul_n)
@@ -517,7 +539,7 @@ def main(argv=None) -> dict:
                     [("size", "size", "d"), ("impl", "impl", ""), ("median ms", "median_ms", ".2f"),
                      ("q1", "q1_ms", ".2f"), ("q3", "q3_ms", ".2f"), ("folded/torch channels_last", "ratio", ".2f")]))
         lap("detector")
-    if not (args.skip_malloc or args.detector_only):
+    if not (args.skip_malloc or args.detector_only or args.runtimes):
         print(f"\n== glibc malloc tuning ({s.scaling_network}, {s.malloc_size}x{s.malloc_size}, batch 1, "
               f"child processes, median of {s.malloc_rounds} round(s)) ==")
         result["malloc"] = m = malloc_section(s, args.threads)
@@ -528,7 +550,8 @@ def main(argv=None) -> dict:
         lap("malloc")
     result["seconds"] = time.perf_counter() - start
     result["section_seconds"] = sections
-    name = "inference" + ("-detector" if args.detector_only else "") + ("-quick" if args.quick else "")
+    name = ("inference" + ("-detector" if args.detector_only else "") + ("-runtimes" if args.runtimes else "")
+            + ("-quick" if args.quick else ""))
     out = args.out or RESULTS / f"{name}.json"
     print(f"\nwrote {write_json(result, out)} ({result['seconds']:.0f} s)")
     return result
