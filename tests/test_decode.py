@@ -335,3 +335,38 @@ def test_peak_positions_defaults_are_gg_cnns():
     q[60, 40], q[60, 61], q[19, 85] = 0.9, 0.8, 0.95
     assert [tuple(p) for p in peak_positions(q)] == [(60, 40)]  # one; the 0.95 at row 19 is in the border
     assert [tuple(p) for p in peak_positions(q, 5)] == [(60, 40), (60, 61)]  # 21 px apart: both, at 20 px
+
+
+def test_the_window_is_2d_plus_1_and_peaks_exactly_d_apart_are_one():
+    """A falling chain 10 px apart (d = 10): each link sees the higher one beside it in its 21-px window, so
+    only the top and the link 11 px past the last are peaks; two equal peaks exactly d apart give one."""
+    q = np.zeros((100, 100))
+    q[50, 30], q[50, 40], q[50, 50], q[50, 61] = 0.9, 0.8, 0.7, 0.6
+    assert [tuple(p) for p in peak_positions(q, 5, min_distance=10)] == [(50, 30), (50, 61)]
+    equal = np.zeros((100, 100))
+    equal[50, 40] = equal[50, 50] = 0.7
+    assert [tuple(p) for p in peak_positions(equal, 5, min_distance=10)] == [(50, 40)]
+    equal[50, 51], equal[50, 50] = 0.7, 0.0
+    assert [tuple(p) for p in peak_positions(equal, 5, min_distance=10)] == [(50, 40), (50, 51)]
+
+
+def test_min_distance_0_and_1_and_the_positions_dtype():
+    q = np.zeros((20, 20))
+    q[0, 5], q[10, 10], q[10, 11], q[12, 4] = 0.95, 0.9, 0.8, 0.7
+    # d = 0: every pixel is its own window; the border (0 px) excludes nothing
+    assert [tuple(p) for p in peak_positions(q, 3, min_distance=0)] == [(0, 5), (10, 10), (10, 11)]
+    # d = 1: (10, 11) sees (10, 10); the 1-px border excludes row 0
+    assert [tuple(p) for p in peak_positions(q, 3, min_distance=1)] == [(10, 10), (12, 4)]
+    assert peak_positions(q, 3, min_distance=1).dtype == np.int64
+    assert peak_positions(np.zeros((20, 20)), 3).dtype == np.int64  # also when there is none
+    with pytest.raises(ValueError, match=r"^min_distance must be >= 0, got -1$"):
+        peak_positions(q, 1, min_distance=-1)
+
+
+def test_smoothing_is_float64_whatever_the_maps_dtype():
+    rng = np.random.default_rng(6)
+    maps = [rng.uniform(0, 1, (12, 14)).astype(np.float32) for _ in range(4)]
+    got = smooth_maps(*maps)
+    want = smooth_maps(*(m.astype(np.float64) for m in maps))
+    for g, w in zip(got, want):
+        assert g.dtype == np.float64 and np.array_equal(g, w)
