@@ -26,6 +26,10 @@ def _evaluate(crops, *extra):
 
 @pytest.mark.slow
 def test_the_figure_of_a_shipped_model_goes_to_a_stated_folder(crops, tmp_path, capsys):
+    metrics = _evaluate(crops, "--figure", "mine.png")  # an explicit file: no default folder made
+    assert pathlib.Path(metrics["figure"]) == tmp_path / "mine.png" and not (tmp_path / f"{MODEL}.evaluate").exists()
+    (tmp_path / "mine.png").unlink()
+
     metrics = _evaluate(crops)
     png = tmp_path / f"{MODEL}.evaluate" / f"{MODEL}.eval.png"
     assert pathlib.Path(metrics["figure"]) == png and png.stat().st_size > 1000

@@ -116,12 +116,14 @@ def main(argv=None):
     from jaxgrasp.training.checkpoint_eval import evaluate_checkpoint, summary_line
 
     ckpt = resolve(args.ckpt)
-    stem = output_folder(args.out, args.json, args.ckpt) / output_stem(args.ckpt).name
-    figure = args.figure or stem.with_suffix(".eval.png")
+    def beside(suffix):  # a default output file: made only when one is needed
+        return (output_folder(args.out, args.json, args.ckpt) / output_stem(args.ckpt).name).with_suffix(suffix)
+
+    figure = pathlib.Path(args.figure).absolute() if args.figure else beside(".eval.png")
     fraction = args.split if isinstance(args.split, float) else None
     jacquard = args.jacquard_output
     if jacquard == "":
-        jacquard = stem.with_suffix(".jacquard_output.txt")
+        jacquard = beside(".jacquard_output.txt")
     metrics = evaluate_checkpoint(ckpt, step=args.step, split="val" if fraction else args.split, figure=figure,
                                   figure_samples=args.figure_samples, fraction=fraction, jacquard_output=jacquard,
                                   flip_average=args.flip_average,
