@@ -17,6 +17,7 @@ from jaxgrasp.grasp import (
     class_to_angle,
     grasp_correct,
     grasps_to_rectangles,
+    rectangle_angles,
     rectangle_iou,
     rectangle_iou_many,
     rectangles_to_grasps,
@@ -378,3 +379,75 @@ def test_class_to_angle_takes_whole_floats_and_names_the_bad_classes():
 def test_rectangles_to_grasps_names_its_argument():
     with pytest.raises(ValueError, match=r"^rects: expected an \(N, 4, 2\) array of rectangles or Grasps, got shape"):
         rectangles_to_grasps(np.zeros((2, 3, 2)))
+
+
+# ------------------------------------------------------------------- the survivors of a mutation run
+
+
+def test_every_entry_point_names_its_bad_argument():
+    bad = np.zeros((3, 2))
+    cases = {"corners": lambda: Grasp.from_rectangle(bad), "rects": lambda: rectangle_angles(np.zeros((2, 3, 2))),
+             "a": lambda: rectangle_iou_many(bad, [square()]), "bs": lambda: rectangle_iou_many(square(), bad[None]),
+             "pred": lambda: grasp_correct(bad, [square()]), "truths": lambda: grasp_correct(square(), bad[None]),
+             "rectangles": lambda: render_grasp_maps(bad[None], (8, 8))}
+    for name, call in cases.items():
+        with pytest.raises(ValueError, match=rf"^{name}: expected an? \(N?,? ?4, 2\) array"):
+            call()
+    with pytest.raises(ValueError, match=r"^render_grasp_maps: rectangles contain non-finite corners$"):
+        render_grasp_maps(np.full((1, 4, 2), np.inf), (8, 8))
+    with pytest.raises(ValueError, match=r"^angle_to_class: angles must be finite, got \[ nan  inf -inf\]$"):
+        angle_to_class([0.0, np.nan, 1.0, np.inf, -np.inf, np.nan])
+
+
+def test_rectangles_in_any_container_and_precision():
+    """Nested lists, an empty list and float32 corners are the same rectangles as float64 arrays."""
+    g = Grasp(12.5, 7.25, 0.3, 10.0, 4.0)
+    rect = g.to_rectangle()
+    assert rectangles_to_grasps([rect.tolist()]) == [Grasp.from_rectangle(rect)]
+    assert rectangles_to_grasps([]) == [] and rectangle_angles([]).shape == (0,)
+    np.testing.assert_array_equal(rectangle_angles(rect.astype(np.float32)),
+                                  rectangle_angles(rect.astype(np.float32).astype(np.float64)))
+    assert rectangle_angles(rect)[0] == pytest.approx(0.3, abs=1e-12)  # the p0->p1 angle is the grasp's
+    assert rectangle_angles(Grasp(0, 0, -1.2, 10, 4).to_rectangle())[0] == pytest.approx(-1.2, abs=1e-12)
+    t = np.float32(-3.0543263)  # -175.000006 degrees: class 10; float32 arithmetic would round it to -175 (11)
+    assert angle_to_class(t) == angle_to_class(float(t)) == 10
+
+
+def test_iou_many_triangles_small_rectangles_and_a_clockwise_container():
+    a = box(0, 0, 10, 10)
+    c, r = 12.0, 4 * math.sqrt(2)
+    diamond = np.array([[c - r, c], [c, c - r], [c + r, c], [c, c + r]])  # its intersection with a: a triangle
+    assert rectangle_iou_many(a, diamond[None])[0] == pytest.approx(rectangle_iou(a, diamond), rel=1e-12)
+    assert rectangle_iou_many(a, diamond[None])[0] > 0.008
+    tiny, half = box(0, 0, 0.5, 0.5), box(0.25, 0, 0.75, 0.5)  # areas 0.25: an IoU of 1/3
+    assert rectangle_iou_many(tiny, half[None])[0] == pytest.approx(1 / 3, rel=1e-12)
+    assert rectangle_iou_many(half, tiny[None])[0] == pytest.approx(1 / 3, rel=1e-12)
+    inner = box(2, 3, 5, 7)
+    assert rectangle_iou_many(a[::-1], inner[None])[0] == pytest.approx(12 / 100, rel=1e-12)  # a clockwise
+    # far from the origin, 1e-5 px apart: no overlap at all
+    far = box(1000, 0, 1010, 10)
+    assert rectangle_iou_many(far, box(1010 + 1e-5, 0, 1020, 10)[None])[0] == 0.0
+
+
+def test_metric_compares_angle_differences_not_sums():
+    truth = Grasp(50, 50, 0.4, 40, 20)
+    assert grasp_correct(Grasp(50, 50, 0.4, 40, 20), [truth])
+    assert grasp_correct(Grasp(50, 50, 0.4 + math.radians(29), 40, 20), [truth])
+    assert not grasp_correct(Grasp(50, 50, -0.4, 40, 20), [truth])  # 46 degrees apart
+    assert grasp_correct(Grasp(50, 50, 0.4, 40, 20).to_rectangle(), [truth.to_rectangle()])
+
+
+def test_render_maps_shrink_edges_and_empty_dtype():
+    """The filled band is a third of the opening (10 px of 30: columns 25..35 with both edges); a rectangle
+    reaching into the image from any side is drawn, in a tall and a wide image."""
+    m = render_grasp_maps(Grasp(30, 30, 0.0, 30, 21).to_rectangle()[None], (64, 64))
+    rows, cols = np.nonzero(m["quality"] == 1)
+    assert (cols.min(), cols.max()) == (25, 35) and 19 <= rows.min() <= rows.max() <= 42
+    for shape in ((100, 40), (40, 100)):
+        h, w = shape
+        for x, y in ((-2.0, h / 2), (w + 1.0, h / 2), (w / 2, -4.0), (w / 2, h + 3.0), (w - 1.0, h - 2.0),
+                     (0.5, 0.5)):
+            drawn = render_grasp_maps(Grasp(x, y, 0.6, 24, 12).to_rectangle()[None], shape)["quality"]
+            assert drawn.sum() > 0, (shape, x, y)
+    empty = render_grasp_maps([], (8, 8))
+    assert empty["angle_class"].dtype == np.int32 and empty["quality"].sum() == 0
