@@ -449,5 +449,12 @@ def test_render_maps_shrink_edges_and_empty_dtype():
                      (0.5, 0.5)):
             drawn = render_grasp_maps(Grasp(x, y, 0.6, 24, 12).to_rectangle()[None], shape)["quality"]
             assert drawn.sum() > 0, (shape, x, y)
+    # shrunk rectangles ending 0.2 px past a first or a last pixel centre: that row or column is drawn
+    for g, (rows, cols) in ((Grasp(-4.8, 20, 0.0, 30, 10), (slice(None), 0)), (Grasp(67.8, 20, 0.0, 30, 10),
+                             (slice(None), 63)), (Grasp(20, -4.8, 0.0, 30, 10), (0, slice(None))),
+                            (Grasp(20, 67.8, 0.0, 30, 10), (63, slice(None)))):
+        assert render_grasp_maps(g.to_rectangle()[None], (64, 64))["quality"][rows, cols].sum() > 0, g
+    # corner 0 (right of the image, below its width) outside, the rest inside
+    assert render_grasp_maps(Grasp(38, 80, -1.5, 24, 12).to_rectangle()[None], (100, 40))["quality"].sum() > 0
     empty = render_grasp_maps([], (8, 8))
     assert empty["angle_class"].dtype == np.int32 and empty["quality"].sum() == 0
