@@ -237,6 +237,13 @@ def test_flip_average_is_the_float64_mean_and_the_log_of_the_mean_probabilities(
         got = flip_average({"angle_logits": a}, {"angle_logits": b})["angle_logits"]
         assert np.isfinite(got).all()
         np.testing.assert_allclose(np.exp(got), want, rtol=1e-12, atol=0)
+    # float32 logits (the network's), each pass alone: their softmax is taken in float64 too
+    f32, o32 = logits.astype(np.float32), other.astype(np.float32)
+    mirrored32 = softmax(o32.astype(np.float64))[:, :, ::-1][..., mirrored_classes()]
+    want32 = (softmax(f32.astype(np.float64)) + mirrored32) / 2
+    for a, b in ((f32, o32.astype(np.float64)), (f32.astype(np.float64), o32)):
+        got = flip_average({"angle_logits": a}, {"angle_logits": b})["angle_logits"]
+        np.testing.assert_allclose(np.exp(got), want32, rtol=1e-12, atol=0)
 
 
 @pytest.mark.parametrize("input_size, crop_size, expected", [
