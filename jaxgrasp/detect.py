@@ -96,11 +96,12 @@ class GraspDetector:
 
         settings.setdefault("calibration", quality_calibration(name))  # on every runtime
         chosen = pick_runtime(name, runtime)
-        if chosen != "jax":
+        if chosen == "jax":
+            detector = cls.from_checkpoint(reference(name), **settings)  # BatchNorms folded
+        else:
             detector = cls.from_export(verified_export(name, chosen), **settings)
-            why = "the fastest runtime installed" if runtime == "auto" else "as asked"
-            return dataclasses.replace(detector, source=f"{reference(name)} on {chosen} ({why})")
-        return cls.from_checkpoint(reference(name), **settings)  # the registry's calibration: from_checkpoint
+        why = "the fastest runtime installed" if runtime == "auto" else "as asked"
+        return dataclasses.replace(detector, source=f"{reference(name)} on {chosen} ({why})")
 
     @classmethod
     def from_export(cls, path: str | os.PathLike, **settings) -> "GraspDetector":

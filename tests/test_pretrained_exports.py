@@ -49,11 +49,11 @@ def test_a_damaged_or_missing_export_or_sidecar_is_refused(tmp_path, monkeypatch
 
 def test_auto_takes_the_fastest_runtime_installed_and_says_when_there_is_none(monkeypatch):
     name = "cbam-aspp-squeezenet-cornell-rgb"
-    assert pretrained.pick_runtime(name) == pretrained.FASTEST_FIRST[0] == "onnxruntime"
-    monkeypatch.setattr(pretrained, "installed", lambda runtime: runtime == "jax")
-    assert pretrained.pick_runtime(name) == "jax"
-    with pytest.raises(pretrained.PretrainedError, match=r"onnxruntime is not installed: pip install 'jaxgrasp\["):
-        pretrained.pick_runtime(name, "onnxruntime")
+    assert pretrained.pick_runtime(name) == pretrained.FASTEST_FIRST[0] == "jax"  # as measured (docs/runtimes.md)
+    monkeypatch.setattr(pretrained, "installed", lambda runtime: runtime != "jax")  # a robot install
+    assert pretrained.pick_runtime(name) == "onnxruntime"
+    with pytest.raises(pretrained.PretrainedError, match=r"jax is not installed: pip install 'jaxgrasp\[train\]'"):
+        pretrained.pick_runtime(name, "jax")
     monkeypatch.setattr(pretrained, "installed", lambda runtime: False)
     with pytest.raises(pretrained.PretrainedError, match="needs onnxruntime .* or JAX"):
         pretrained.pick_runtime(name)

@@ -8,7 +8,7 @@ as parameters), and the one helper that builds their `GraspDetector`.
 One source at a time: an export of `train.export` (torch, TorchScript or ONNX: runs without JAX), a
 checkpoint directory (runs the JAX model; the default, `checkpoints/cornell.ckpt`, when none is given) or a
 model shipped in the package (`jaxgrasp.pretrained`; `--ckpt pretrained:NAME` is the same), which runs on
---runtime: by default the fastest one installed (ONNX Runtime on its shipped export, else JAX).
+--runtime: by default the fastest one installed (JAX, else ONNX Runtime on its shipped export).
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
         exclusive.add_argument(f"--{name}", default=None, help=help_text)
     group.add_argument("--runtime", choices=RUNTIME_CHOICES, default="auto",
                        help="what runs a shipped model (--pretrained): auto (default: the fastest installed, "
-                            "onnxruntime then jax), jax, onnxruntime (its shipped ONNX export, no JAX needed)")
+                            "jax then onnxruntime), jax, onnxruntime (its shipped ONNX export, no JAX needed)")
     group.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
                        help="floor of a grasp's quality (default: %(default)s): for a calibrated shipped model "
                             "(cbam-aspp-squeezenet-cornell-rgb) its probability of being right by the rectangle "

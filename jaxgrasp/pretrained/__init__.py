@@ -213,16 +213,21 @@ def verified_export(name: str, runtime: str = "onnxruntime") -> pathlib.Path:
     return entry.path
 
 
-# Fastest first, as benchmarks/inference.py --runtimes measured the shipped models through GraspDetector.detect,
-# each runtime in a process of its own (docs/runtimes.md); "auto" takes the first one installed.
-FASTEST_FIRST = ("onnxruntime", "jax")
+# Fastest first, as benchmarks/inference.py --runtimes measured the shipped models frame after frame (the network
+# 1.3x faster on JAX folded than on ONNX Runtime, each runtime in a process of its own; docs/runtimes.md); ONNX
+# Runtime starts faster (no compile: 0.1 s against 1.5-3.4 s) and is what a robot install has. "auto" takes the
+# first one installed.
+FASTEST_FIRST = ("jax", "onnxruntime")
 RUNTIME_MODULES = {"jax": "jax", "onnxruntime": "onnxruntime", "onnxruntime-int8": "onnxruntime"}
 
 
 def installed(runtime: str) -> bool:
     import importlib.util
 
-    return importlib.util.find_spec(RUNTIME_MODULES[runtime]) is not None
+    try:
+        return importlib.util.find_spec(RUNTIME_MODULES[runtime]) is not None
+    except (ImportError, ValueError):  # a finder that refuses the name (tests/without_jax.py), a broken install
+        return False
 
 
 def pick_runtime(name: str, runtime: str = "auto") -> str:
