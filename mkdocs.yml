@@ -77,6 +77,7 @@ nav:
   - Transfer learning: transfer.md
   - Your own objects: own-objects.md
   - The robot side: robot.md
+  - Runtimes, the wheel, a node that keeps up: runtimes.md
   - ROS 2 and RealSense: ros-realsense.md
   - Coming from GG-CNN or GR-ConvNet: from-ggcnn.md
   - Reliability: reliability.md

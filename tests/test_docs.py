@@ -20,11 +20,11 @@ DOCS = REPO / "docs"
 FIGURES = DOCS / "figures"
 CHROMIUM, CHROMEDRIVER = pathlib.Path("/usr/bin/chromium"), pathlib.Path("/usr/bin/chromedriver")
 
-# The order: install, quickstart, training, transfer, own objects, robot, ROS 2 and RealSense, GG-CNN,
-# reliability, the paper, benchmarks, design notes; then the API reference.
+# The order: install, quickstart, training, transfer, own objects, robot (and its runtimes), ROS 2 and
+# RealSense, GG-CNN, reliability, the paper, benchmarks, design notes; then the API reference.
 PAGES = ["index.md", "install.md", "quickstart.md", "training.md", "transfer.md", "own-objects.md", "robot.md",
-         "ros-realsense.md", "from-ggcnn.md", "reliability.md", "paper.md", "results.md", "real-crops.md",
-         "benchmarks.md", "layout.md", "design-notes.md"]
+         "runtimes.md", "ros-realsense.md", "from-ggcnn.md", "reliability.md", "paper.md", "results.md",
+         "real-crops.md", "benchmarks.md", "layout.md", "design-notes.md"]
 # Every public module the docs name, with one member that must be rendered from its docstring.
 API = {"detect": "GraspDetector", "checkpoint": "read_checkpoint", "transfer": "load_pretrained",
        "paths": "flatten", "pretrained": "get", "models": None, "models.registry": "build", "data": None,
@@ -71,7 +71,6 @@ def test_the_pages_come_in_a_newcomers_order_then_the_api():
     files = _nav_files()
     api = [f for f in files if f.startswith("api/")]
     assert files[: len(PAGES)] == PAGES and files[len(PAGES):] == api
-    assert "runtimes.md" not in files or (DOCS / "runtimes.md").is_file()
     for name in API:
         page = name.split(".")[0]
         assert f"api/{page}.md" in api, f"no API page for jaxgrasp.{page}"
