@@ -458,3 +458,32 @@ def test_render_maps_shrink_edges_and_empty_dtype():
     assert render_grasp_maps(Grasp(38, 80, -1.5, 24, 12).to_rectangle()[None], (100, 40))["quality"].sum() > 0
     empty = render_grasp_maps([], (8, 8))
     assert empty["angle_class"].dtype == np.int32 and empty["quality"].sum() == 0
+
+
+def test_wrap_angle_and_corners_in_float64_and_the_rounding_guard():
+    from jaxgrasp.grasp import corners, plane, wrap_angle
+
+    below = np.nextafter(-math.pi / 2, -math.inf)  # one ulp below -pi/2: np.mod rounds its shift up to pi
+    assert -math.pi / 2 <= wrap_angle(below) < math.pi / 2
+    four = np.float32(4.0)
+    assert wrap_angle(four) == wrap_angle(float(four)) == 4.0 - math.pi
+    values = (np.float32(12.3), np.float32(45.6), np.float32(0.7), np.float32(30.1), np.float32(9.9))
+    np.testing.assert_array_equal(corners(*values), corners(*(float(v) for v in values)))
+    rect32 = Grasp(12.3, 45.6, 0.7, 30.1, 9.9).to_rectangle().astype(np.float32)
+    assert Grasp.from_rectangle(rect32) == Grasp.from_rectangle(rect32.astype(np.float64))
+    other = Grasp(15.0, 44.0, 0.2, 25.0, 12.0).to_rectangle()
+    assert rectangle_iou(rect32, other) == rectangle_iou(rect32.astype(np.float64), other)
+    assert angle_to_class(math.radians(85) - 1e-12) == 1  # just below 85 degrees: the upper bin, class 1
+    m = np.zeros((2, 3, 1))
+    assert plane(m, 2).shape == (2, 3) and plane(m[..., 0], 2).shape == (2, 3)
+    assert plane(np.zeros((4, 2, 3, 1)), 3).shape == (4, 2, 3) and plane(np.zeros((2, 3, 19)), 2).shape == (2, 3, 19)
+    assert plane(np.zeros((2, 3, 1)), 3).shape == (2, 3, 1)  # a batch of one-column images stays
+
+
+def test_rectangle_iou_names_its_arguments_and_small_rectangles():
+    for name, args in (("a", (np.zeros((3, 2)), square())), ("b", (square(), np.zeros((3, 2))))):
+        with pytest.raises(ValueError, match=rf"^{name}: expected a \(4, 2\) array"):
+            rectangle_iou(*args)
+    tiny, half = box(0, 0, 0.5, 0.5), box(0.25, 0, 0.75, 0.5)  # areas 0.25: an IoU of 1/3
+    assert rectangle_iou(tiny, half) == pytest.approx(1 / 3, rel=1e-12)
+    assert rectangle_iou(half, tiny) == pytest.approx(1 / 3, rel=1e-12)
