@@ -125,10 +125,38 @@ EQUIVALENT: dict[str, str] = {
     "jaxgrasp.grasp.x_rectangle_iou_many__mutmut_296": "as mutmut_292",
     "jaxgrasp.grasp.x_rectangle_iou_many__mutmut_298": "a union of 0 means both areas are 0, which `good` excludes",
     "jaxgrasp.grasp.x_rectangle_iou_many__mutmut_313": "the placeholder union is read only where `good` is False",
+    "jaxgrasp.grasp.x_class_to_angle__mutmut_43": "np.radians of a 0-d array is a numpy float64 scalar, a float",
+    "jaxgrasp.grasp.x__signed_area__mutmut_5": "every area goes through it: scaled by 3, the IoU (a ratio of them) "
+                                               "and the signs it is tested for stay",
+    "jaxgrasp.grasp.x_corners__mutmut_38": "np.stack of (N,) arrays: axis +1 is axis -1",
+    "jaxgrasp.grasp.x_corners__mutmut_53": "as mutmut_38",
+    **{f"jaxgrasp.grasp.x_rectangle_iou__mutmut_{i}": "both areas are > 0 past the early return, so the union is"
+       for i in (113, 116, 118)},
+    "jaxgrasp.grasp.x_rectangle_iou__mutmut_18": "a zero-area `a` reversed is still zero-area: IoU 0 either way",
+    "jaxgrasp.grasp.x_rectangle_iou__mutmut_24": "as mutmut_18, for `b`",
+    "jaxgrasp.grasp.x_rectangle_iou__mutmut_21": "Sutherland-Hodgman's subject polygon may wind either way: only the "
+                                                 "clip polygon `b` must be anti-clockwise",
+    **{f"jaxgrasp.grasp.x_rectangle_iou__mutmut_{i}": "a zero-area rectangle clipped or clipping gives a zero-area "
+       "polygon: IoU 0 either way" for i in (30, 31, 33)},
+    "jaxgrasp.grasp.x_rectangle_iou__mutmut_87": "a point exactly on the edge is added once less: it is the vertex "
+                                                 "just added, and a repeated vertex adds no area",
+    "jaxgrasp.grasp.x_wrap_angle__mutmut_14": "-pi/2 through the mod branch comes out -pi/2",
+    "jaxgrasp.grasp.x_wrap_angle__mutmut_16": "pi/2 kept, then folded to -pi/2 by the guard below",
+    "jaxgrasp.grasp.x_wrap_angle__mutmut_17": "the mod branch shifted by pi, which the guard below folds back",
+    "jaxgrasp.grasp.x_wrap_angle__mutmut_22": "mod pi: t - pi/2 and t + pi/2 are the same",
     **{f"jaxgrasp.grasp.x_render_grasp_maps__mutmut_{i}": _CLIPPED for i in (80, 81, 82, 83, 86, 89, 94, 97)},
     **{f"jaxgrasp.grasp.x_render_grasp_maps__mutmut_{i}": "a rectangle whose extent ends exactly half a pixel "
        "outside covers no pixel centre: skipping it or not is the same" for i in (84, 88, 92, 96)},
 }
+
+
+def cpu_model() -> str:
+    cpuinfo = pathlib.Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
 
 
 def ensure_mutmut() -> None:
@@ -224,6 +252,8 @@ def run_module(module: str, tests: list[str], work: pathlib.Path, tree: bool, ch
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}
     if mode == "recheck" and earlier and "counts" in earlier:
         result["before"] = earlier.get("before", {k: earlier[k] for k in ("source", "counts", "date")})
+    elif mode == "collect" and earlier and "before" in earlier:
+        result["before"], result["source"] = earlier["before"], earlier["source"]
     return result
 
 
@@ -313,8 +343,7 @@ def main(argv=None) -> int:
     modules = args.modules or list(MODULES)
     out = pathlib.Path(args.out)
     report = json.loads(out.read_text()) if out.is_file() else {}
-    report.update(machine=f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
-                  mutmut=MUTMUT)
+    report.update(machine=f"{cpu_model()}, {os.cpu_count()} cores", mutmut=MUTMUT)
     work = pathlib.Path(args.workdir or tempfile.mkdtemp(prefix="jaxgrasp-mutation-")).absolute()
     work.mkdir(parents=True, exist_ok=True)
     keep = args.keep or args.workdir is not None
