@@ -2,12 +2,12 @@
 alone in a child process of its own (as a robot runs it: interleaved in one process, torch's and XLA's
 thread pools fight), then each runtime's accuracy on the real by-source validation crops.
 
-Runtimes: jax-folded (GraspDetector.pretrained(runtime='jax'): the weights, BatchNorms folded), onnxruntime
-(the shipped float32 ONNX export), onnxruntime-int8 (ONNX Runtime's static QDQ quantisation of it, calibrated
-on real training crops: `jaxgrasp.pretrained.build`), torch-nchw (the torch export of `train.export`, run by
-GraspDetector.from_export as a robot would), torch-channels_last (the same module and input in channels_last)
-and torch-folded-cl (channels_last with its BatchNorms folded into the convolutions by torch.fx's `fuse`, as
-JAX's are: what the profile of the export says its time goes to).
+Runtimes: jax-folded (GraspDetector.pretrained(runtime='jax'): the weights, BatchNorms folded), onnxruntime (the
+shipped float32 ONNX export), onnxruntime-int8 (ONNX Runtime's static QDQ quantisation of it, calibrated on real
+training crops: `jaxgrasp.pretrained.build`; the shipped file where there is one), torch-nchw (the torch export
+of `train.export`, run by GraspDetector.from_export as a robot would), torch-channels_last (the same module and
+input in channels_last) and torch-folded-cl (channels_last with its BatchNorms folded into the convolutions by
+torch.fx's `fuse`, as JAX's are: what the profile of the export says its time goes to).
 Per model at its shipped input size: batch-1 latency of the network alone (the prepared input of a real
 640x480 frame) and of `GraspDetector.detect` end to end on that frame (crop, network, decoding), median and
 quartiles over `repeats`, in `rounds` rounds that alternate the runtimes' order.
@@ -53,7 +53,9 @@ def prepare(folder: pathlib.Path, int8: bool) -> dict:
     for name in pretrained.names():
         files[f"torch:{name}"] = str(export_checkpoint(pretrained.reference(name), "torch",
                                                        folder / f"{name}.safetensors").path)
-    if int8 and CROPS.is_dir():
+    if pretrained.get(SCORED).export("onnxruntime-int8") is not None:  # shipped: measure the shipped file
+        files[f"onnxruntime-int8:{SCORED}"] = str(pretrained.verified_export(SCORED, "onnxruntime-int8"))
+    elif int8 and CROPS.is_dir():
         from jaxgrasp.pretrained.build import calibration_images, quantize_int8
 
         images = calibration_images(SCORED, CROPS)

@@ -118,3 +118,22 @@ print(json.dumps({{"out": out, "loaded": loaded}}))
         assert len(grasps) == len(here) >= 1
         for g, h in zip(grasps, here):
             assert (g["x"], g["y"], g["angle"]) == pytest.approx((h.x, h.y, h.angle), abs=1e-6)
+
+
+def test_the_int8_export_ships_where_it_keeps_its_accuracy():
+    """Only the RGB model has a real validation set to measure int8 on; it lost 0.2 points (budget 0.5)."""
+    pytest.importorskip("onnxruntime")
+    from jaxgrasp.detect import GraspDetector
+    from jaxgrasp.pretrained.build import INT8_BUDGET
+
+    name = "cbam-aspp-squeezenet-cornell-rgb"
+    entry = pretrained.get(name).export("onnxruntime-int8")
+    assert -entry.accuracy["val_top1_points_vs_float32"] / 100 <= INT8_BUDGET
+    assert pretrained.get("squeezenet-cornell-depth").export("onnxruntime-int8") is None
+    sidecar = json.loads(entry.sidecar.read_text())
+    assert sidecar["quantisation"]["format"] == "QDQ" and sidecar["shipped"]["weights_sha256"] == pretrained.get(
+        name).sha256
+    frames, _ = camera_frames(1)
+    detector = GraspDetector.pretrained(name, runtime="onnxruntime-int8")
+    assert detector.source == f"pretrained:{name} on onnxruntime-int8 (as asked)"
+    assert detector.detect(depth=frames[0][0], rgb=frames[0][1])  # grasps found

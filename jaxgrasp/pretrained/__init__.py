@@ -131,8 +131,14 @@ MODELS: dict[str, PretrainedModel] = {m.name: m for m in (
                           sidecar_sha256="c3c7867738cebcedadb02b94df11436e5941664465d9b75509ab755aefd6ec79",
                           accuracy={"val_top1": 0.864, "val_top5": 0.904, "same_best_grasp_as_jax": "469/469 crops",
                                     "parity_max_abs_diff": 5.7e-06}),
-            # int8 (ONNX Runtime static QDQ, 64 training crops): val top-1 0.825, 3.8 points under float32,
-            # over the 0.5-point budget (jaxgrasp.pretrained.build.INT8_BUDGET), so it does not ship
+            # int8 (jaxgrasp.pretrained.build.quantize_int8): 0.2 points of top-1 lost, within the 0.5-point
+            # budget (INT8_BUDGET); half the size, not faster than float32 on the AMD EPYC measured (docs/runtimes.md)
+            ShippedExport(runtime="onnxruntime-int8", file="cbam-aspp-squeezenet-cornell-rgb.int8.onnx",
+                          sha256="c199dc788a8d2d0eedbb740e05235167745efd15374a89cc9245d91aeb03daca",
+                          sidecar_sha256="679c2ea8b6bace8b8f41ebcd17b26046841eb00fd56aa49e3b6b333ad5368919",
+                          accuracy={"val_top1": 0.861, "val_top5": 0.906, "val_top1_points_vs_float32": -0.2,
+                                    "same_verdict_as_float32": "458/469 crops",
+                                    "best_grasp_moved_over_half_a_pixel": "104/469 crops"}),
         ),
     ),
 )}

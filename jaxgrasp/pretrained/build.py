@@ -5,9 +5,11 @@
 Needs the training side (JAX, torch, onnx, onnxruntime); the robot side only reads what this writes
 (`jaxgrasp.pretrained.verified_export`). The float32 export is `jaxgrasp.export.export_checkpoint` of the
 shipped weights (its parity check included), its sidecar naming the model instead of a cache path. The int8
-export is ONNX Runtime's own static quantisation (QDQ, per-channel int8 weights, uint8 activations) of that
-file, calibrated on real training crops of the model's data set; it ships only where it loses at most
-`INT8_BUDGET` of top-1 on the validation crops (`score_runtime`; benchmarks/inference.py prints the figure).
+export is ONNX Runtime's own static quantisation (QDQ, per-channel int8 weights, uint8 activations, ranges
+from the 99.999th percentile of `CALIBRATION_IMAGES` real training crops of the model's data set), with the
+first convolution and the last six (the heads) kept in float: quantising every layer with min-max ranges
+lost 3.8 points of top-1, this recipe 0.3. It ships only where it loses at most `INT8_BUDGET` of top-1 on the
+validation crops (`score_runtime`; benchmarks/inference.py --runtimes prints the figure).
 Prints the registry lines (`ShippedExport`) of what it wrote.
 """
 
@@ -24,7 +26,8 @@ import numpy as np
 from jaxgrasp.pretrained import HERE, ShippedExport, get, names, reference, sha256_of
 
 INT8_BUDGET = 0.005  # top-1 the int8 export may lose on the validation crops (half a point)
-CALIBRATION_IMAGES = 64
+CALIBRATION_IMAGES = 256
+FLOAT_CONVS = (1, 6)  # convolutions kept in float: the first one, the last six (the heads)
 
 
 def _write_json(path: pathlib.Path, data: dict) -> None:
@@ -80,7 +83,14 @@ def calibration_images(name: str, dataset_path, count: int = CALIBRATION_IMAGES)
 def quantize_int8(float_path: str | os.PathLike, out: str | os.PathLike, images: np.ndarray) -> pathlib.Path:
     """ONNX Runtime's static int8 quantisation of a float export, calibrated on `images` (NHWC), with a
     sidecar that says how it was made."""
-    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    import onnx
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        CalibrationMethod,
+        QuantFormat,
+        QuantType,
+        quantize_static,
+    )
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     from jaxgrasp.export_runtime import ONNX_INPUT, sidecar_path
@@ -98,8 +108,14 @@ def quantize_int8(float_path: str | os.PathLike, out: str | os.PathLike, images:
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.onnx")
     try:
         quant_pre_process(os.fspath(float_path), os.fspath(prepared))
+        graph = onnx.load(os.fspath(prepared)).graph
+        outputs = {o.name for o in graph.output}
+        convs = [n.name for n in graph.node if n.op_type == "Conv"]
+        keep = convs[:FLOAT_CONVS[0]] + convs[-FLOAT_CONVS[1]:] + [
+            n.name for n in graph.node if any(o in outputs for o in n.output)]
         quantize_static(os.fspath(prepared), os.fspath(tmp), Frames(), quant_format=QuantFormat.QDQ,
-                        per_channel=True, weight_type=QuantType.QInt8, activation_type=QuantType.QUInt8)
+                        per_channel=True, weight_type=QuantType.QInt8, activation_type=QuantType.QUInt8,
+                        calibrate_method=CalibrationMethod.Percentile, nodes_to_exclude=keep)
         os.replace(tmp, out)
     finally:
         prepared.unlink(missing_ok=True)
@@ -109,7 +125,8 @@ def quantize_int8(float_path: str | os.PathLike, out: str | os.PathLike, images:
     sidecar["file"] = out.name
     sidecar["quantisation"] = {"by": "onnxruntime.quantization.quantize_static", "format": "QDQ",
                                "weights": "int8 per channel", "activations": "uint8",
-                               "calibration": f"{len(images)} real training inputs of the model's data set"}
+                               "calibration": f"99.999th percentile of {len(images)} real training inputs of the "
+                                              f"model's data set", "float_nodes": len(keep)}
     sidecar.setdefault("shipped", {})["runtime"] = "onnxruntime-int8"
     _write_json(sidecar_path(out), sidecar)
     return out
