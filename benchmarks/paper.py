@@ -185,7 +185,7 @@ def run_config(cell: Cell, seed: int, budget: Budget, paths: Paths):
         return dataclasses.replace(TrainConfig(), epochs=budget.epochs, batches_per_epoch=budget.batches_per_epoch,
                                    synthetic_count=budget.single_count, split=budget.single_fractions[0],
                                    **common).validate()
-    from train.finetune import parse_config
+    from jaxgrasp.commands.finetune import parse_config
 
     init = str(relative(source_config(cell, seed, budget, paths).ckpt_dir)) if cell.source else "none"
     base = parse_config(["--init", init])
@@ -225,7 +225,7 @@ def train_commands(cell: Cell, config) -> list[str]:
     if cell.data == "single":
         train = "python -m train.pretrain " + shlex.join(command_flags(config))
     else:
-        from train.finetune import FINETUNE_DEFAULTS
+        from jaxgrasp.commands.finetune import FINETUNE_DEFAULTS
 
         flags = command_flags(config, {**FINETUNE_DEFAULTS, "network": object(), "head": object()})
         train = "python -m train.finetune " + shlex.join(flags)

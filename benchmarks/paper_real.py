@@ -73,7 +73,7 @@ def pretrain_argv(network: str, seed: int, out: pathlib.Path, work: pathlib.Path
 
 def ensure_run(network: str, seed: int, out: pathlib.Path, work: pathlib.Path, data: str, *, quick: bool,
                force: bool, say=print) -> dict:
-    from train.pretrain import parse_config
+    from jaxgrasp.commands.pretrain import parse_config
 
     path = run_dir(out, network, seed) / "result.json"
     if path.exists() and not force:

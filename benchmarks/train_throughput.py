@@ -153,7 +153,7 @@ def process_child(kind: str, s: Settings, size: int, batch: int, out: str) -> No
 
 def process_rows(s: Settings, size: int, batch: int, child_args: list[str], tmp: pathlib.Path) -> dict:
     """The rows of N processes x 1 core (N = the cores, when the batch splits N ways): {name: stats}."""
-    from train.launch import launch
+    from jaxgrasp.commands.launch import launch
 
     n = runtime.cpu_count()
     if n < 2 or batch % n:

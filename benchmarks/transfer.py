@@ -135,7 +135,7 @@ def main(argv=None) -> dict:
     init = pathlib.Path(args.init)
     if not init.is_dir():
         sys.exit(f"--init {init}: no such checkpoint directory; run python -m train.pretrain first")
-    from train.finetune import parse_config
+    from jaxgrasp.commands.finetune import parse_config
 
     flags = ["--init", str(init), "--epochs", str(args.epochs), "--batches-per-epoch", str(args.batches_per_epoch)]
     if args.input_size:
