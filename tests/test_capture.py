@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from needs import import_or_absent
 from robot_fixtures import tiny_export
 
 from jaxgrasp.camera_grasps import CameraFrame
@@ -110,10 +111,7 @@ def test_ros_bag_save_keeps_every_paired_frame_of_the_bag(tmp_path, capsys):
 
 def test_live_save_on_the_software_camera_keeps_every_frame_headless(tmp_path, capsys):
     pytest.importorskip("torch")
-    try:
-        import pyrealsense2  # noqa: F401
-    except ImportError as exc:
-        pytest.skip(f"pyrealsense2 does not import here: {exc}")
+    import_or_absent("pyrealsense2", "librealsense's software device needs it (and libusb-1.0)")
     from train.live import main
 
     save = tmp_path / "mine"
