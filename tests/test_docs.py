@@ -14,11 +14,11 @@ import threading
 
 import numpy as np
 import pytest
+from browser import chromium, console_errors
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs"
 FIGURES = DOCS / "figures"
-CHROMIUM, CHROMEDRIVER = pathlib.Path("/usr/bin/chromium"), pathlib.Path("/usr/bin/chromedriver")
 
 # The order: install, quickstart, training, transfer, own objects, robot (and its runtimes), ROS 2 and
 # RealSense, GG-CNN, reliability, the paper, benchmarks, design notes; then the API reference.
@@ -144,26 +144,8 @@ def _serve(root: pathlib.Path):
 
 @pytest.fixture(scope="module")
 def browser():
-    webdriver = pytest.importorskip("selenium.webdriver")
-    if not (CHROMIUM.is_file() and CHROMEDRIVER.is_file()):
-        pytest.skip("Debian's chromium and chromium-driver are not installed (apt-get install chromium "
-                    "chromium-driver)")
-    from selenium.webdriver.chrome.service import Service
-
-    options = webdriver.ChromeOptions()
-    options.binary_location = str(CHROMIUM)
-    for flag in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--disable-gpu",
-                 "--window-size=1280,900", "--hide-scrollbars",
-                 # Anything but the loopback server goes to a closed port: a fetch from the network is a
-                 # console error (net::ERR_PROXY_CONNECTION_FAILED), which the tests fail on.
-                 "--proxy-server=http://127.0.0.1:9"):  # loopback itself is never proxied
-        options.add_argument(flag)
-    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    # The driver is Debian's, named here: selenium-manager never looks for (or downloads) another.
-    driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
-    driver.set_page_load_timeout(60)
-    yield driver
-    driver.quit()
+    with chromium() as driver:  # Debian's headless Chromium, network fetches made console errors
+        yield driver
 
 
 @pytest.fixture(scope="module")
@@ -186,16 +168,12 @@ def _open(driver, url: str):
     assert driver.execute_script("return typeof document$ !== 'undefined'"), "Material's bundle did not run"
 
 
-def _errors(driver) -> list:
-    return [e for e in driver.get_log("browser") if e["level"] in ("SEVERE", "ERROR")]
-
-
 @pytest.mark.parametrize("page, heading, figure", [
     ("index.html", "jaxgrasp", "docs-home.png"),
     ("quickstart.html", "Quickstart", "docs-quickstart.png"),
     ("api/detect.html", "jaxgrasp.detect", "docs-api-detect.png"),
 ])
-def test_a_reader_opens_the_page_without_console_errors(browser, served, page, heading, figure):
+def test_a_reader_opens_the_page_without_consoleconsole_errors(browser, served, page, heading, figure):
     from selenium.webdriver.common.by import By
 
     _open(browser, f"{served}/{page}")
@@ -209,7 +187,7 @@ def test_a_reader_opens_the_page_without_console_errors(browser, served, page, h
         assert browser.find_elements(By.ID, "jaxgrasp.detect.GraspDetector")
         assert "from_export" in browser.find_element(By.CSS_SELECTOR, "article").text
     browser.save_screenshot(str(FIGURES / figure))
-    assert not _errors(browser), _errors(browser)
+    assert not console_errors(browser), console_errors(browser)
 
 
 def test_search_answers_offline(browser, served):
@@ -227,7 +205,7 @@ def test_search_answers_offline(browser, served):
     results = browser.execute_script(read)
     assert any("Hand-eye calibration" in r for r in results), results  # the robot page's section
     browser.save_screenshot(str(FIGURES / "docs-search.png"))
-    assert not _errors(browser), _errors(browser)
+    assert not console_errors(browser), console_errors(browser)
 
 
 # ------------------------------------------------------------------------------------------ the quickstart
