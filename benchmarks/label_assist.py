@@ -107,7 +107,7 @@ def main(argv=None) -> dict:
     from jaxgrasp.data.cornell import read_rectangles
 
     rows = []
-    for name, frame in frames.frames.items():
+    for frame in frames.frames.values():
         truths, _ = read_rectangles(frame.path("cpos.txt"))
         grasps, _ = proposer(frame)
         rows.append(score(grasps, truths, args.wanted))

@@ -173,7 +173,7 @@ def _open(driver, url: str):
     ("quickstart.html", "Quickstart", "docs-quickstart.png"),
     ("api/detect.html", "jaxgrasp.detect", "docs-api-detect.png"),
 ])
-def test_a_reader_opens_the_page_without_consoleconsole_errors(browser, served, page, heading, figure):
+def test_a_reader_opens_the_page_without_console_errors(browser, served, page, heading, figure):
     from selenium.webdriver.common.by import By
 
     _open(browser, f"{served}/{page}")
