@@ -215,8 +215,14 @@ def test_a_camera_that_stops_sending_is_a_timeout_then_an_exit_or_a_wait(tmp_pat
         if line.endswith("waiting (--on-timeout wait)"):
             waited.set()
 
-    result = run(LiveConfig(camera="software", frames=4, frame_timeout=0.5, on_timeout=policy), detector, camera,
-                 show=False, out=tmp_path, log=log)
+    done = []  # the loop in a thread of its own: a loop that never ends fails here instead of hanging the suite
+    loop = threading.Thread(target=lambda: done.append(run(
+        LiveConfig(camera="software", frames=4, frame_timeout=0.5, on_timeout=policy), detector, camera,
+        show=False, out=tmp_path, log=log)), daemon=True)
+    loop.start()
+    loop.join(120)
+    assert done, f"the loop did not end within 120 s: {lines}"
+    result = done[0]
     assert camera.device is None and result["read_errors"] >= 3, lines
     assert [line for line in lines if "camera read failed" in line] == [
         "live: camera read failed (1 so far), retrying: RuntimeError: Frame didn't arrive within 100"]
