@@ -147,6 +147,8 @@ EQUIVALENT: dict[str, str] = {
     **{f"jaxgrasp.grasp.x_render_grasp_maps__mutmut_{i}": _CLIPPED for i in (80, 81, 82, 83, 86, 89, 94, 97)},
     **{f"jaxgrasp.grasp.x_render_grasp_maps__mutmut_{i}": "a rectangle whose extent ends exactly half a pixel "
        "outside covers no pixel centre: skipping it or not is the same" for i in (84, 88, 92, 96)},
+    "jaxgrasp.transfer.x_plan__mutmut_63": "frozen_batchnorm called with no freeze patterns: they select no "
+                                           "statistics, so it returns () as the skipped call does",
 }
 
 
@@ -228,6 +230,7 @@ def run_module(module: str, tests: list[str], work: pathlib.Path, tree: bool, ch
                 shutil.copy2(REPO / name, copy / name)
         again = [n for n, code in exit_codes(copy, module).items() if STATUS.get(code) in ("survived", "no tests")]
         command += again
+        source = source.split("; survivors and no-tests")[0]  # the latest recheck only
         source += f"; survivors and no-tests mutants rechecked against the tests at {head()}"
     if mode == "run":
         write_config(copy, module, tests)  # (a recheck keeps the run's: another config invalidates its results)
@@ -251,7 +254,7 @@ def run_module(module: str, tests: list[str], work: pathlib.Path, tree: bool, ch
             "timeout": by_status.get("timeout", []), "no_tests": by_status.get("no tests", []),
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}
     if mode == "recheck" and earlier and "counts" in earlier:
-        result["before"] = earlier.get("before", {k: earlier[k] for k in ("source", "counts", "date")})
+        result["before"] = earlier.get("before", {k: earlier[k] for k in ("source", "counts", "date", "seconds")})
     elif mode == "collect" and earlier and "before" in earlier:
         result["before"], result["source"] = earlier["before"], earlier["source"]
     return result

@@ -217,3 +217,118 @@ def test_plan_takes_the_transfer_decisions_of_a_run_in_one_call():
     scratch = transfer.plan(TrainConfig(), fresh)
     assert scratch.labels is None and scratch.report is None and scratch.frozen_bn == () and scratch.thawed(0)
     assert scratch.summary() == [] and scratch.variables == fresh
+
+
+def test_pattern_errors_name_the_pattern_and_presets_expand_in_place():
+    assert transfer.expand_patterns(["early", "conv10", "stem"]) == ("stem", "cbam1", "fire[2-7]", "conv10")
+    with pytest.raises(transfer.TransferError) as info:
+        transfer.expand_patterns(["stem", 3])
+    assert str(info.value) == ("a pattern is a string (a preset ['all', 'backbone', 'early', 'head', 'none'] or a "
+                               "regular expression), got 3")
+    variables = models.abstract_variables(models.build("squeezenet"))
+    modules = ("fire2, fire3, fire4, fire5, fire6, fire7, fire8, fire9, stem, conv10, cos_output, pos_output, "
+               "sin_output, width_output")
+    with pytest.raises(transfer.TransferError) as info:
+        transfer.check_patterns_match(variables, **{"--freeze": ["stem", "nosuch"]})
+    assert str(info.value) == f"--freeze 'nosuch' matches none of the network's 160 leaves (its modules: {modules})"
+    transfer.check_patterns_match(variables, **{"--freeze": ["none", "backbone"], "--reinit": None})
+    for flag, config in (("--freeze", TrainConfig(freeze=("fire10",))), ("--reinit", TrainConfig(reinit=("fire10",)))):
+        with pytest.raises(transfer.TransferError, match=f"^{flag} 'fire10' matches none"):
+            transfer.plan(config, variables)
+    with pytest.raises(transfer.TransferError) as info:
+        transfer.masked_optimizer(optax.adam(0.1), {"a": "frozen", "b": "trained"})
+    assert str(info.value) == "labels must be 'trainable', 'frozen' or 'thawing', got ['trained']"
+
+
+def test_load_report_and_plan_summaries_say_what_was_done():
+    squeeze, full = _random("squeezenet", 1), _random("cbam-aspp-squeezenet", 2)
+    tops = "fire2, fire3, fire4, fire5, fire6, fire7, fire8, fire9, stem, conv10, cos_output, pos_output, sin_output"
+    _, report = transfer.load_pretrained(full, squeeze)
+    assert report.summary() == (f"loaded 160 leaves from the given variables ({tops}, width_output)\n"
+                                "re-initialised 0: by pattern 0 (-), absent from the checkpoint 0 (-)\n"
+                                "left out 36 checkpoint leaves the network lacks (aspp, cbam1, cbam2)")
+    _, report = transfer.load_pretrained(squeeze, full, dont_load="pos_output", source="a.ckpt")
+    assert report.summary().splitlines()[1:] == [
+        "re-initialised 38: by pattern 2 (pos_output), absent from the checkpoint 36 (aspp, cbam1, cbam2)",
+        "left out 0 checkpoint leaves the network lacks (-)"]
+    convs = transfer.plan(TrainConfig(freeze=(".*/kernel",)), squeeze)  # no BatchNorm frozen, no thaw
+    assert convs.summary() == ["frozen: 30 of 110 parameter leaves and the BatchNorms of none"]
+    assert set(jax.tree_util.tree_leaves(convs.labels)) == {"trainable", "frozen"}
+    assert (convs.thaw_epoch, convs.thaw_step) == (None, None) and not convs.thawed(5)
+    thawing = transfer.plan(TrainConfig(freeze=("fire[2-3]",), unfreeze_after=2), squeeze)
+    assert thawing.summary() == ["frozen: 24 of 110 parameter leaves and the BatchNorms of fire2, fire3 "
+                                 "(until epoch 2)"]
+    # nothing frozen: nothing thaws, whatever unfreeze_after says
+    nothing = transfer.plan(TrainConfig(unfreeze_after=1), squeeze)
+    assert (nothing.labels, nothing.thaw_epoch, nothing.thaw_step, nothing.frozen_bn) == (None, None, None, ())
+
+
+def test_frozen_leaves_that_are_reinitialised_train_and_the_log_says_so():
+    """With a checkpoint, a leaf that --reinit initialises afresh and --freeze selects trains (else it would keep
+    random values all run); without one nothing is re-initialised and the freeze stands as asked."""
+    ckpt, fresh = _random("squeezenet", 1), _random("squeezenet", 2)
+    config = TrainConfig(freeze=("backbone",), reinit=("stem", "fire2", "head"))
+    plan = transfer.plan(config, fresh, ckpt)
+    note = "re-initialised and therefore trained although --freeze selects them: 24 leaves (fire2, stem)"
+    assert plan.notes == (note,)
+    assert set(jax.tree_util.tree_leaves({k: plan.labels[k] for k in ("stem", "fire2")})) == {"trainable"}
+    assert set(jax.tree_util.tree_leaves({k: plan.labels[k] for k in BACKBONE - {"stem", "fire2"}})) == {"frozen"}
+    assert plan.frozen_bn == ("fire3", "fire4", "fire5", "fire6", "fire7", "fire8", "fire9")
+    assert plan.summary() == [plan.report.summary(),
+                              "frozen: 84 of 110 parameter leaves and the BatchNorms of fire3, fire4, fire5, fire6, "
+                              "fire7, fire8, fire9", note]
+    assert plan.report.source == "the given variables"
+    scratch = transfer.plan(config, fresh)
+    assert scratch.notes == () and set(jax.tree_util.tree_leaves(scratch.labels["stem"])) == {"frozen"}
+    assert "stem" in scratch.frozen_bn
+    no_reinit = transfer.plan(TrainConfig(freeze=("backbone",)), fresh, ckpt)
+    assert no_reinit.notes == () and "stem" in no_reinit.frozen_bn
+
+
+def test_thawing_leaves_are_held_by_default_and_thaw_with_their_params():
+    """`thawed` defaults to False, and the thawed optimiser sees the params (AdamW's weight decay needs them:
+    the loop's thaw optimiser is AdamW when weight_decay > 0)."""
+    params = {"a": jnp.ones(3), "b": jnp.full(3, 2.0)}
+    labels = transfer.param_labels(params, "b", thaw=True)
+    assert transfer.trainable_mask(labels) == {"a": True, "b": False}
+    assert transfer.trainable_mask(labels, thawed=True) == {"a": True, "b": True}
+    thaw_tx = optax.adamw(0.1, weight_decay=0.5)
+    tx = transfer.masked_optimizer(optax.adam(0.1), labels, thaw_tx=thaw_tx)
+    state = tx.init(params)
+    grads = {"a": jnp.ones(3), "b": jnp.ones(3)}
+    updates, state = tx.update(grads, state, params)
+    np.testing.assert_array_equal(np.asarray(updates["b"]), 0.0)
+    updates, _ = tx.update(grads, state, params, thawed=True)
+    expected, _ = thaw_tx.update(grads["b"], thaw_tx.init(params["b"]), params["b"])
+    np.testing.assert_allclose(np.asarray(updates["b"]), np.asarray(expected), rtol=1e-6)
+    assert float(updates["b"][0]) == pytest.approx(-0.1 - 0.1 * 0.5 * 2.0, rel=1e-3)  # Adam's step + decay
+
+
+def test_labels_and_loads_follow_the_path_rule_and_the_target_dtype():
+    params = _random("squeezenet", 1)["params"]
+    labels = transfer.param_labels(params, "params/stem")  # a pattern naming the collection
+    assert set(jax.tree_util.tree_leaves(labels["stem"])) == {"frozen"}
+    assert set(jax.tree_util.tree_leaves(labels["fire2"])) == {"trainable"}
+    variables = models.abstract_variables(models.build("squeezenet"))
+    assert transfer.frozen_batchnorm(variables, "fire9/squeeze") == ("fire9/squeeze/bn",)  # part of a module
+    half = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float16), _random("squeezenet", 2))
+    loaded, _ = transfer.load_pretrained(half, _random("squeezenet", 3))
+    kernel = loaded["params"]["stem"]["conv"]["kernel"]
+    assert kernel.dtype == jnp.float32  # the target's dtype
+    np.testing.assert_array_equal(np.asarray(kernel), half["params"]["stem"]["conv"]["kernel"].astype(np.float32))
+    depth, rgbd = _random("squeezenet", 1), _random("squeezenet", 2, in_channels=4)
+    with pytest.raises(transfer.TransferError) as info:
+        transfer.load_pretrained(depth, rgbd)
+    assert str(info.value).startswith("the given variables: 'params/stem/conv/kernel' has shape")
+    assert str(info.value).endswith("pattern (e.g. 'stem') to initialise it afresh")
+
+
+def test_paths_spell_dict_keys_attributes_and_indices_by_name():
+    import collections
+
+    Pair = collections.namedtuple("Pair", "left right")
+    tree = {"params": {"a": [np.zeros(1), np.ones(1)], "b": Pair(np.zeros(2), np.ones(2))}}
+    flat = paths.flatten(tree)
+    assert list(flat) == ["params/a/0", "params/a/1", "params/b/left", "params/b/right"]
+    np.testing.assert_array_equal(flat["params/b/right"], np.ones(2))
+    assert [paths.key_name(k) for k in ("plain", 7)] == ["plain", "7"]  # not a jax key: the key itself
