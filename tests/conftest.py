@@ -50,7 +50,7 @@ def pytest_configure(config):
 
     cache = os.environ.get("JAXGRASP_TEST_XLA_CACHE") or tempfile.mkdtemp(prefix="jaxgrasp-xla-")
     os.environ["JAXGRASP_TEST_XLA_CACHE"] = cache
-    settings = {"jax_compilation_cache_dir": cache, "jax_persistent_cache_min_compile_time_secs": 0.5,
+    settings = {"jax_compilation_cache_dir": cache, "jax_persistent_cache_min_compile_time_secs": 0,
                 "jax_persistent_cache_min_entry_size_bytes": 0}
     for name, value in settings.items():
         jax.config.update(name, value)

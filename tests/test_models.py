@@ -356,35 +356,26 @@ def test_spatial_attention_keeps_nn_conv_parameters_and_maps():
                                rtol=1e-5, atol=1e-6)
 
 
-def test_max_pool_is_torchs_floor_mode_and_trains_as_reduce_window_max_does(monkeypatch):
+def test_max_pool_is_torchs_floor_mode_and_trains_as_reduce_window_max_does():
     """`max_pool_2x2` (a max over a reshape, for speed) gives the maps of flax's reduce_window pooling, drops
-    an odd last row and column as torch's floor mode does, and a CBAM network's parameter gradients
-    are those of the reduce_window pooling."""
+    an odd last row and column as torch's floor mode does, and routes the gradient as reduce_window does (to
+    each window's maximum, none to the dropped row and column): by the chain rule, the networks, which pool
+    with it, then have the gradients of networks built with flax's pooling."""
     x = jax.random.normal(jax.random.key(0), (2, 7, 9, 3))
     expected = np.asarray(x)[:, :6, :8].reshape(2, 3, 2, 4, 2, 3).max(axis=(2, 4))
     np.testing.assert_array_equal(np.asarray(layers.max_pool_2x2(x)), expected)
-    np.testing.assert_array_equal(np.asarray(layers.max_pool_2x2(x)),
-                                  np.asarray(nn.max_pool(x, (2, 2), strides=(2, 2), padding="VALID")))
+    flax_pool = lambda h: nn.max_pool(h, (2, 2), strides=(2, 2), padding="VALID")  # noqa: E731
+    np.testing.assert_array_equal(np.asarray(layers.max_pool_2x2(x)), np.asarray(flax_pool(x)))
+
+    cotangent = jax.random.normal(jax.random.key(1), expected.shape)
+    ours = np.asarray(jax.vjp(layers.max_pool_2x2, x)[1](cotangent)[0])
+    reference = np.asarray(jax.vjp(flax_pool, x)[1](cotangent)[0])
+    np.testing.assert_array_equal(ours, reference)
+    assert not ours[:, 6:].any() and not ours[:, :, 8:].any()  # the dropped row and column: no gradient
+    windows = ours[:, :6, :8].reshape(2, 3, 2, 4, 2, 3)  # each window passes its cotangent to one element
+    np.testing.assert_array_equal((windows != 0).sum(axis=(2, 4)), np.ones((2, 3, 4, 3)))
+    np.testing.assert_array_equal(windows.sum(axis=(2, 4)), np.asarray(cotangent))
 
     from jaxgrasp.models import squeezenet
 
-    model = models.build("cbam-squeezenet", head="classification", head_features=32)
-    variables = models.random_variables(model, 0)
-    images = jax.random.normal(jax.random.key(1), (2, 48, 48, 1))
-
-    def grads():
-        def loss(params):
-            out, _ = model.apply({**variables, "params": params}, images, train=True, mutable=["batch_stats"])
-            return sum(jnp.sum(jnp.sin(v)) for v in out.values())
-        return jax.jit(jax.grad(loss))(variables["params"])
-
-    ours = grads()
-    monkeypatch.setattr(squeezenet, "max_pool_2x2",
-                        lambda h: nn.max_pool(h, (2, 2), strides=(2, 2), padding="VALID"))
-    reference = grads()
-    flat_ours = jax.tree_util.tree_leaves_with_path(ours)
-    flat_ref = jax.tree_util.tree_leaves(reference)
-    assert len(flat_ours) == len(flat_ref)
-    for (path, a), b in zip(flat_ours, flat_ref):
-        scale = float(jnp.max(jnp.abs(b))) + 1e-6
-        assert float(jnp.max(jnp.abs(a - b))) <= 1e-4 * scale, jax.tree_util.keystr(path)
+    assert squeezenet.max_pool_2x2 is layers.max_pool_2x2  # the networks pool with it
