@@ -10,7 +10,8 @@ which it applies to itself anyway.
 
     nice -n 19 python -m benchmarks.mutation                 # every module below, in turn
     nice -n 19 python -m benchmarks.mutation grasp decode    # some of them
-    # after new tests: only the earlier run's survivors (and no-tests mutants) again, against today's tests
+    # after new tests: only the earlier run's survivors (and no-tests and timed-out mutants) again, against
+    # today's tests
     nice -n 19 python -m benchmarks.mutation grasp decode --workdir /tmp/mut --recheck
 
 Writes benchmarks/results/mutation.json (merged per module, so modules can be run apart) and prints the
@@ -39,7 +40,19 @@ MODULES = {
     "grasp": ["tests/test_grasp.py"],
     "decode": ["tests/test_decode.py"],
     "device_decode": ["tests/test_device_decode.py"],
-    "frames": ["tests/test_detect.py"],
+    # frames: test_detect.py less its export tests (a torch/ONNX export and a subprocess each: minutes a mutant,
+    # and the export's parity, not the frame's, is what they check), plus the input-spec and 16-bit TIFF tests
+    # that live beside the export and fault tests
+    "frames": ["tests/test_detect.py", *(f"--deselect=tests/test_detect.py::{t}" for t in (
+                   "test_jax_and_torch_export_give_the_same_grasps",
+                   "test_jax_torchscript_and_onnx_exports_detect_the_same_grasps",
+                   "test_export_detects_in_a_process_without_jax", "test_an_export_runs_where_jax_cannot_be_imported",
+                   "test_predict_on_a_real_cornell_sample")),
+               *(f"tests/test_export.py::{t}" for t in (
+                   "test_input_spec_defaults_are_the_training_defaults",
+                   "test_a_recorded_input_spec_comes_before_the_config",
+                   "test_input_spec_defaults_when_the_checkpoint_stores_no_config")),
+               "tests/test_faults.py::test_a_16_bit_depth_tiff_reads_with_a_depth_scale_and_a_negative_scale_says_the_sign"],
     "paths": ["tests/test_transfer.py"],
     "transfer": ["tests/test_transfer.py"],
 }
@@ -149,6 +162,13 @@ EQUIVALENT: dict[str, str] = {
        "outside covers no pixel centre: skipping it or not is the same" for i in (84, 88, 92, 96)},
     "jaxgrasp.transfer.x_plan__mutmut_63": "frozen_batchnorm called with no freeze patterns: they select no "
                                            "statistics, so it returns () as the skipped call does",
+    **{f"jaxgrasp.frames.x_input_spec_from_config__mutmut_{i}": "InputSpec's default channels hold no 'rgb', nor "
+       "this other string: use_rgb defaults to False either way" for i in (11, 12)},
+    "jaxgrasp.frames.x_read_depth_file__mutmut_30": "np.load tests allow_pickle for truth: None refuses a pickle "
+                                                    "as False does",
+    "jaxgrasp.frames.x_read_depth_file__mutmut_32": "np.load's allow_pickle defaults to False",
+    **{f"jaxgrasp.frames.xǁInputSpecǁfrom_dict__mutmut_{i}": "InputSpec.__post_init__ makes the channels a tuple "
+       "itself" for i in (9, 13, 14)},
 }
 
 
@@ -188,9 +208,16 @@ def copy_repository(dest: pathlib.Path, tree: bool) -> str:
     return f"working tree at {commit}"
 
 
+def test_files(tests: list[str]) -> list[str]:
+    """The test files a MODULES entry selects tests from (its items are pytest arguments: files, node ids, and
+    --deselect=NODE options)."""
+    return list(dict.fromkeys(t.split("::")[0] for t in tests if not t.startswith("-")))
+
+
 def write_config(copy: pathlib.Path, module: str, tests: list[str]) -> None:
     """mutmut's [mutmut] section in setup.cfg (pyproject.toml has no [tool.mutmut], so it reads this)."""
     lines = ["[mutmut]", "source_paths=jaxgrasp", f"only_mutate=jaxgrasp/{module}.py",
+             "also_copy=train",  # the commands some tests call (test_detect: train.predict)
              "pytest_add_cli_args_test_selection=" + "\n    ".join(tests),
              "pytest_add_cli_args=-p\n    no:cacheprovider\n    -p\n    no:randomly",
              "process_isolation=forkserver",  # JAX's threads: fork a clean server, not the stats process
@@ -204,10 +231,11 @@ def exit_codes(copy: pathlib.Path, module: str) -> dict:
 
 
 def run_module(module: str, tests: list[str], work: pathlib.Path, tree: bool, children: int,
-               mode: str = "run", earlier: dict | None = None) -> dict:
+               mode: str = "run", earlier: dict | None = None, only: list[str] | None = None) -> dict:
     """mode 'run': a fresh copy, every mutant; 'collect': the results of an earlier run in work/module;
-    'recheck': in that copy, today's test files (of the working tree), and only the mutants that survived
-    or had no tests run again (new tests can only kill more: the killed stay killed)."""
+    'recheck': in that copy, today's test files (of the working tree), and only the mutants that survived,
+    had no tests or timed out run again (new tests can only kill more: the killed stay killed; a mutant that
+    timed out because no test failed fast, a survivor that ran out of time, may now fail fast)."""
     copy = work / module
     if mode == "run":
         if copy.exists():
@@ -217,21 +245,24 @@ def run_module(module: str, tests: list[str], work: pathlib.Path, tree: bool, ch
         if not exit_codes(copy, module):
             return {"tests": tests, "error": f"no earlier run of {module} in {copy} (run without --{mode} first)"}
         source = (earlier or {}).get("source", "an earlier copy")
-    missing = [t for t in tests if not (copy / t).is_file()]
+    missing = [t for t in test_files(tests) if not (copy / t).is_file()]
     if missing:
         return {"tests": tests, "source": source, "error": f"test files not found: {missing}"}
     start = time.monotonic()
     log = work / f"{module}.log"
     command = [sys.executable, "-m", "mutmut", "run", "--max-children", str(children)]
+    if mode == "run" and only:
+        command += only  # mutmut runs the mutants these names (fnmatch patterns) select; the rest stay unchecked
     if mode == "recheck":
         for name in subprocess.run(["git", "ls-files", "tests"], cwd=REPO, capture_output=True, text=True,
                                    check=True).stdout.split():
             if (REPO / name).is_file():
                 shutil.copy2(REPO / name, copy / name)
-        again = [n for n, code in exit_codes(copy, module).items() if STATUS.get(code) in ("survived", "no tests")]
+        again = [n for n, code in exit_codes(copy, module).items()
+                 if STATUS.get(code) in ("survived", "no tests", "timeout")]
         command += again
-        source = source.split("; survivors and no-tests")[0]  # the latest recheck only
-        source += f"; survivors and no-tests mutants rechecked against the tests at {head()}"
+        source = source.split("; survivors")[0]  # the latest recheck only
+        source += f"; survivors, no-tests and timed-out mutants rechecked against the tests at {head()}"
     if mode == "run":
         write_config(copy, module, tests)  # (a recheck keeps the run's: another config invalidates its results)
     if mode != "collect":
@@ -253,6 +284,9 @@ def run_module(module: str, tests: list[str], work: pathlib.Path, tree: bool, ch
             "survived_equivalent": equivalent, "survived_real": {n: diffs[n] for n in survived if n not in equivalent},
             "timeout": by_status.get("timeout", []), "no_tests": by_status.get("no tests", []),
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}
+    only = only if mode == "run" else (earlier or {}).get("only")
+    if only:
+        result["only"] = only
     if mode == "recheck" and earlier and "counts" in earlier:
         result["before"] = earlier.get("before", {k: earlier[k] for k in ("source", "counts", "date", "seconds")})
     elif mode == "collect" and earlier and "before" in earlier:
@@ -303,7 +337,8 @@ def table(results: dict) -> str:
         survived, eq = c.get("survived", 0), len(r["survived_equivalent"])
         tested = killed + timeout + survived
         score = (killed + timeout + eq) / tested if tested else float("nan")
-        rows.append(f"| {module} | {' '.join(pathlib.Path(t).name for t in r['tests'])} | {r['mutants']} | {killed} "
+        files = " ".join(pathlib.Path(t).name for t in test_files(r["tests"]))
+        rows.append(f"| {module} | {files} | {r['mutants']} | {killed} "
                     f"| {survived} ({eq}) | {timeout} | {c.get('no tests', 0)} | {score:.1%} |")
     return "\n".join(rows)
 
@@ -332,8 +367,10 @@ def main(argv=None) -> int:
     p.add_argument("--keep", action="store_true", help="keep the copies (to `mutmut browse` in them)")
     p.add_argument("--workdir", default=None, help="where the copies go (kept; default: a temporary folder)")
     mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--recheck", action="store_true", help="in --workdir's copies, run the survivors and the "
-                      "no-tests mutants again against the working tree's tests (after adding tests)")
+    mode.add_argument("--recheck", action="store_true", help="in --workdir's copies, run the survivors, the "
+                      "no-tests and the timed-out mutants again against the working tree's tests (after adding tests)")
+    p.add_argument("--only", nargs="+", metavar="GLOB", help="run only the mutants these names select "
+                   "(fnmatch, e.g. 'jaxgrasp.device_decode.x_find_peaks*'): the others count as 'not checked'")
     mode.add_argument("--collect", action="store_true", help="only read the results of a run in --workdir")
     args = p.parse_args(argv)
     if (args.recheck or args.collect) and not args.workdir:
@@ -355,7 +392,8 @@ def main(argv=None) -> int:
         for module in modules:
             print(f"mutation: {module} against {' '.join(MODULES[module])} ({mode}) ...", flush=True)
             earlier = report.get("modules", {}).get(module)
-            result = run_module(module, MODULES[module], work, args.tree, args.max_children, mode, earlier)
+            result = run_module(module, MODULES[module], work, args.tree, args.max_children, mode, earlier,
+                                args.only)
             report.setdefault("modules", {})[module] = result
             out.parent.mkdir(parents=True, exist_ok=True)
             tmp = out.with_suffix(".json.tmp")

@@ -348,3 +348,165 @@ def test_flip_average_runs_the_mirrored_frame_and_decodes_the_average():
     # the fake network is mirror-equivariant (quality from depth, angle 0), so the average is its own maps
     assert (g.x, g.y, g.angle) == pytest.approx(tuple(getattr(plain.detect(depth=depth, max_grasps=1)[0], k)
                                                       for k in ("x", "y", "angle")))
+
+
+def test_depth_files_refuse_what_they_cannot_read_by_name(tmp_path):
+    """Upper-case and short suffixes read like the others; a missing file, a colour PNG and a pickled .npy are
+    refused, naming the file."""
+    depth = np.random.default_rng(1).uniform(0.5, 0.8, (48, 64)).astype(np.float32)
+    write_depth(tmp_path / "d.TIF", depth)
+    np.testing.assert_array_equal(read_depth_file(tmp_path / "d.TIF"), depth)
+    (tmp_path / "pcd0002.pcd").write_text("FIELDS x y z rgb index\nDATA ascii\n0 0 700 0 641\n")
+    assert read_depth_file(tmp_path / "pcd0002.pcd")[1, 1] == pytest.approx(0.7)
+    with pytest.raises(FileNotFoundError) as info:
+        read_depth_file(tmp_path / "none.tiff")
+    assert str(info.value) == f"{tmp_path / 'none.tiff'}: depth file does not exist"
+    cv2.imwrite(str(tmp_path / "colour.png"), np.zeros((48, 64, 3), np.uint8))
+    with pytest.raises(FrameError) as info:
+        read_depth_file(tmp_path / "colour.png")
+    assert str(info.value) == f"{tmp_path / 'colour.png'}: expected a single-channel (16-bit) depth PNG"
+    np.save(tmp_path / "objects.npy", np.array([{"depth": 1}], dtype=object), allow_pickle=True)
+    with pytest.raises(ValueError, match="allow_pickle=False"):  # a .npy is data, never code to unpickle
+        read_depth_file(tmp_path / "objects.npy")
+
+
+def test_input_specs_round_trip_and_refuse_what_no_network_takes():
+    spec = InputSpec(["depth", "rgb"], 96, 250, "label-centre")
+    assert spec.channels == ("depth", "rgb") and spec.in_channels == 4 and InputSpec(("rgb",)).in_channels == 3
+    assert spec.to_dict() == {"channels": ["depth", "rgb"], "input_size": 96, "crop_size": 250,
+                              "crop": "label-centre", "normalisation": "ggcnn", "depth_units": "metres"}
+    assert InputSpec.from_dict(spec.to_dict()) == spec
+    with pytest.raises(ValueError) as info:
+        InputSpec.from_dict({**spec.to_dict(), "mean": 0.5, "colour": "bgr"})
+    assert str(info.value) == ("input spec has unknown field(s) ['colour', 'mean']; expected some of ['channels', "
+                               "'crop', 'crop_size', 'depth_units', 'input_size', 'normalisation']")
+    from jaxgrasp.frames import input_spec_from_config
+
+    assert input_spec_from_config(None)[1] == "TrainConfig defaults (the checkpoint stores no config)"
+    assert input_spec_from_config({})[1] == "TrainConfig defaults (the checkpoint stores no config)"
+
+
+@pytest.mark.parametrize("rgb, message", [
+    (np.zeros((48, 64, 4), np.uint8), "rgb must be (H, W, 3) uint8, got shape (48, 64, 4); drop the alpha channel "
+                                      "with rgb[:, :, :3]"),
+    (np.zeros((48, 64, 2), np.uint8), "rgb must be (H, W, 3) uint8, got shape (48, 64, 2)"),
+    (np.zeros((48, 64, 3), np.float32), "rgb must be uint8 in 0..255, got dtype float32 (if it is in [0, 1]: "
+                                        "(rgb * 255).round().astype(np.uint8))"),
+    (np.zeros((48, 64, 3), np.uint16), "rgb must be uint8 in 0..255, got dtype uint16"),
+])
+def test_colour_checks_hint_only_where_the_hint_applies(rgb, message):
+    from jaxgrasp.frames import check_rgb
+
+    with pytest.raises(FrameError) as info:
+        check_rgb(rgb)
+    assert str(info.value) == message
+
+
+def test_a_stored_config_gives_the_spec_it_trained_with():
+    from jaxgrasp.frames import input_spec_from_config
+
+    full = {"use_depth": False, "use_rgb": True, "input_size": 96, "crop_size": None, "crop": "label-centre"}
+    spec, note = input_spec_from_config(full)
+    assert spec == InputSpec(("rgb",), 96, 96, "label-centre") and note == "checkpoint config"  # None: no resize
+    spec, note = input_spec_from_config(dict(full, crop_size=250), frame_scale=2.0)  # crops of 2x frames
+    assert spec.crop_size == 500 and note == "checkpoint config"
+
+
+@pytest.mark.parametrize("rotation, flip", [(35.0, False), (-120.0, True)])
+def test_input_grasps_map_to_the_frame_rectangle_of_their_input_rectangle(rotation, flip):
+    """`to_frame` through a crop that rotates and mirrors (as an augmented sample's does): the frame grasp's
+    rectangle is the input rectangle's corners mapped back, and through an anisotropic map the opening and the
+    jaw scale by their own axes."""
+    from jaxgrasp.data.transforms import sample_matrix, warp_points
+    from jaxgrasp.frames import to_frame
+    from jaxgrasp.grasp import Grasp
+
+    matrix = sample_matrix((300.5, 200.25), 200, 64, rotation_deg=rotation, flip_horizontal=flip)
+    grasps = [Grasp(20.0, 41.0, 0.4, 12.0, 5.0, quality=0.8), Grasp(50.5, 9.0, -1.2, 7.0, 3.5)]
+    for g, f in zip(grasps, to_frame(grasps, matrix)):
+        want = warp_points(g.to_rectangle(), np.linalg.inv(matrix))
+        np.testing.assert_allclose(sorted(map(tuple, f.to_rectangle())), sorted(map(tuple, want)), atol=1e-9)
+        assert f.quality == g.quality
+    (g,) = to_frame([Grasp(10.0, 20.0, 0.0, 8.0, 4.0)], np.diag([2.0, 0.5, 1.0]))
+    assert (g.x, g.y, g.angle, g.width, g.length) == pytest.approx((5.0, 40.0, 0.0, 4.0, 8.0), abs=1e-12)
+    # a matrix stored in float32 is inverted in float64 all the same
+    m32 = matrix.astype(np.float32)
+    assert to_frame(grasps, m32) == to_frame(grasps, m32.astype(np.float64))
+
+
+def test_a_frame_as_small_as_the_crop_is_taken_and_untrained_channels_are_dropped():
+    from jaxgrasp.frames import check_frame
+
+    d, c = check_frame(InputSpec(("depth",), 64, 200), depth=np.full((200, 320), 0.7, np.float32))
+    assert d.shape == (200, 320) and c is None
+    d, c = check_frame(InputSpec(("rgb",), 64, 200), depth=GOOD, rgb=RGB)  # an RGB network: depth dropped
+    assert d is None and c is RGB
+    d, c = check_frame(InputSpec(("depth",), 64, 200), depth=GOOD, rgb=RGB)  # a depth network: colour dropped
+    assert c is None and np.array_equal(d, GOOD)
+
+
+def test_depth_checks_say_what_is_wrong_with_the_scale_and_keep_the_frame():
+    from jaxgrasp.data.depth import inpaint_depth
+    from jaxgrasp.frames import check_depth, prepare_frame
+
+    for scale, message in ((0, "depth_scale (--depth-scale) is metres per depth unit and must be > 0, got 0"),
+                           (-0.001, "depth_scale (--depth-scale) is metres per depth unit and must be > 0, got "
+                                    "-0.001: the sign is wrong")):
+        with pytest.raises(FrameError) as info:
+            check_depth(GOOD, depth_scale=scale)
+        assert str(info.value) == message
+    assert check_depth(GOOD[:, :, None]).shape == (H, W)  # an (H, W, 1) image is a depth map
+    holed = GOOD.copy()
+    holed[100:140, 200:260] = np.nan
+    prepared = prepare_frame(InputSpec(("depth",), 64, 200), depth=holed)
+    assert prepared.frame_shape == (H, W) and prepared.image.shape == (64, 64, 1)
+    np.testing.assert_array_equal(prepared.depth, inpaint_depth(holed))  # the full frame, holes filled
+    assert np.isfinite(prepared.depth).all()
+
+
+@pytest.mark.parametrize("fields, message", [
+    (dict(channels=()), "input channels must be some of ('depth', 'rgb') (depth first), got ()"),
+    (dict(channels=("ir",)), "input channels must be some of ('depth', 'rgb') (depth first), got ('ir',)"),
+    (dict(channels=("depth", "depth")), "input channels must be some of ('depth', 'rgb') (depth first), got "
+                                        "('depth', 'depth')"),
+    (dict(channels=("rgb", "depth")), "input channels must be in the network's order ('depth', 'rgb'), got "
+                                      "('rgb', 'depth')"),
+    (dict(normalisation="imagenet"), "unknown normalisation 'imagenet'; this version knows 'ggcnn'"),
+    (dict(input_size=7), "input_size must be at least 8 pixels, got 7"),
+    (dict(crop_size=7), "crop_size must be at least 8 pixels, got 7"),
+])
+def test_an_input_spec_no_network_takes_is_refused_by_name(fields, message):
+    with pytest.raises(ValueError) as info:
+        InputSpec(**fields)
+    assert str(info.value) == message
+    assert InputSpec(input_size=8, crop_size=8).crop_size == 8  # the smallest allowed
+
+
+@pytest.mark.parametrize("depth, message", [
+    (np.zeros((48, 64, 3), np.float32), "depth must be an (H, W) array in metres, got shape (48, 64, 3)"),
+    (np.full((48, 64), 700, np.uint16), "depth has integer dtype uint16: raw sensor units (millimetres on most depth "
+                                        "cameras), not metres; pass depth_scale=0.001 (train.predict: --depth-scale "
+                                        "0.001) to convert millimetres to metres"),
+    (np.full((48, 64), np.nan, np.float32), "depth (48, 64) has no valid pixel: all NaN, zero or negative"),
+    (np.full((48, 64), 700.0, np.float32), "depth median is 700.0: this looks like millimetres, the network expects "
+                                           "metres; pass depth_scale=0.001 (train.predict: --depth-scale 0.001)"),
+    (np.full((48, 64), True), "depth must be a float array in metres, got dtype bool"),
+    (np.full((48, 64), "a"), "depth must be a float array in metres, got dtype <U1"),
+])
+def test_depth_that_is_not_metres_is_refused_saying_how_to_fix_it(depth, message):
+    from jaxgrasp.frames import check_depth
+
+    with pytest.raises(FrameError) as info:
+        check_depth(depth)
+    assert str(info.value) == message
+
+
+def test_depth_in_metres_or_scaled_units_comes_back_as_float32_metres():
+    from jaxgrasp.frames import check_depth
+
+    far = check_depth(np.full((48, 64), 20.0))  # a 20 m median is still metres
+    assert far.dtype == np.float32 and far[0, 0] == 20.0
+    holed = np.full((48, 64), 650, np.uint16)
+    holed[:24] = 0  # holes stay holes, and do not count towards the median
+    metres = check_depth(holed, depth_scale=0.001)
+    assert metres.dtype == np.float32 and metres[0, 0] == 0.0 and metres[40, 0] == pytest.approx(0.65, rel=1e-6)
