@@ -12,8 +12,9 @@ Protocol:
   `train.pretrain --use-rgb --no-use-depth` at its default budget (10 epochs x 130 batches of 4 = 5,200
   synthetic scenes, 128 px input), shared by both transfer arms and seeds.
 - Budget: the same number of training samples in every run, whatever k and arm (`--epochs` x
-  `--batches-per-epoch` x 8; default 10 x 59 x 8 = 4,720): the arms compare at equal compute, and a small k
-  sees its photographs more often. A budget has its own folder (`<out>/samples-N`), so budgets never mix.
+  `--batches-per-epoch` x 8; default 5 x 59 x 8 = 2,360, 1.4 passes over the whole train part): the arms
+  compare at equal compute, and a small k sees its photographs more often. A budget has its own folder
+  (`<out>/samples-N`), so budgets never mix.
 
 The pretraining is `<work>/synthetic-rgb.ckpt`, kept for every budget. Each run writes
 `<out>/samples-N/runs/<arm>/k<k>/seed<s>/result.json` (config.json with the commands first);
@@ -209,6 +210,9 @@ def figure(records: list[dict], out: pathlib.Path, budget: Budget) -> pathlib.Pa
         ax.plot(ks, means, "-", color=colour, label=arm)
         ax.plot([r["sources"] for r in got], [100 * r["test_top1"] for r in got], "o", color=colour, ms=4)
     ax.set_xscale("log")
+    ks = sorted({r["sources"] for r in records})
+    ax.set_xticks(ks, [str(k) for k in ks])
+    ax.minorticks_off()
     ax.set(xlabel="training source photographs k (4 crops each)", ylabel="test top-1 % (rectangle metric)",
            title=f"real crops, {budget.samples:,} samples a run (dots: seeds)")
     ax.grid(alpha=0.3)
@@ -231,7 +235,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--arms", nargs="+", choices=ARMS, default=list(ARMS))
     p.add_argument("--ks", nargs="+", default=[str(k) for k in KS], help="photograph counts, or all")
     p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
-    p.add_argument("--epochs", type=int, default=10, help="epochs a run (default: %(default)s)")
+    p.add_argument("--epochs", type=int, default=5, help="epochs a run (default: %(default)s)")
     p.add_argument("--batches-per-epoch", type=int, default=59, help="batches of 8 an epoch (default: %(default)s)")
     p.add_argument("--quick", action="store_true", help="a tiny budget: a smoke run of the whole path")
     return p.parse_args(argv)
