@@ -29,6 +29,7 @@ import argparse
 import dataclasses
 import functools
 import json
+import os
 import pathlib
 import shlex
 import shutil
@@ -194,6 +195,14 @@ def table(records: list[dict], budget: Budget, env: dict, quick: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_atomically(path: pathlib.Path, text: str) -> None:
+    """A temporary file of this process, then a rename: a reader, or the other seed's process, never sees half a
+    table."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
 def figure(records: list[dict], out: pathlib.Path, budget: Budget) -> pathlib.Path:
     import matplotlib
 
@@ -218,7 +227,7 @@ def figure(records: list[dict], out: pathlib.Path, budget: Budget) -> pathlib.Pa
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    tmp = out.with_name(out.name + ".tmp.png")
+    tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp.png")  # two processes (--seeds 0, --seeds 1) may draw at once
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
     tmp.replace(out)
@@ -264,7 +273,7 @@ def main(argv=None) -> list[dict]:
             for arm in args.arms:
                 ensure_run(arm, k, seed, split, folder, root, work, args.dataset_path, budget, args.quick, say=say)
                 records = load(folder)
-                (folder / "table.md").write_text(table(records, budget, env, args.quick))
+                write_atomically(folder / "table.md", table(records, budget, env, args.quick))
                 figure(records, folder / "learning-curve.png", budget)
     say(f"wrote {folder / 'table.md'} and {folder / 'learning-curve.png'} ({(time.perf_counter() - start) / 60:.1f} "
         "min)")
