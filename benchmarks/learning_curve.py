@@ -29,7 +29,6 @@ import argparse
 import dataclasses
 import functools
 import json
-import os
 import pathlib
 import shlex
 import shutil
@@ -38,6 +37,7 @@ import sys
 import time
 
 from benchmarks.paper import _quiet, _test_metrics, environment, relative, setup_jax
+from jaxgrasp.atomic import write_atomically
 
 ARMS = ("scratch", "synthetic-early", "synthetic-all")
 KS = (8, 32, 128, "all")
@@ -195,14 +195,6 @@ def table(records: list[dict], budget: Budget, env: dict, quick: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_atomically(path: pathlib.Path, text: str) -> None:
-    """A temporary file of this process, then a rename: a reader, or the other seed's process, never sees half a
-    table."""
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
 def figure(records: list[dict], out: pathlib.Path, budget: Budget) -> pathlib.Path:
     import matplotlib
 
@@ -227,10 +219,8 @@ def figure(records: list[dict], out: pathlib.Path, budget: Budget) -> pathlib.Pa
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp.png")  # two processes (--seeds 0, --seeds 1) may draw at once
-    fig.savefig(tmp, dpi=110)
+    write_atomically(out, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))  # two seed processes may draw at once
     plt.close(fig)
-    tmp.replace(out)
     return out
 
 
@@ -273,7 +263,8 @@ def main(argv=None) -> list[dict]:
             for arm in args.arms:
                 ensure_run(arm, k, seed, split, folder, root, work, args.dataset_path, budget, args.quick, say=say)
                 records = load(folder)
-                write_atomically(folder / "table.md", table(records, budget, env, args.quick))
+                text = table(records, budget, env, args.quick)
+                write_atomically(folder / "table.md", lambda tmp, t=text: tmp.write_text(t))
                 figure(records, folder / "learning-curve.png", budget)
     say(f"wrote {folder / 'table.md'} and {folder / 'learning-curve.png'} ({(time.perf_counter() - start) / 60:.1f} "
         "min)")

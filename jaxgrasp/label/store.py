@@ -24,6 +24,7 @@ import threading
 
 import numpy as np
 
+from jaxgrasp.atomic import write_atomically
 from jaxgrasp.data.cornell import read_object_ids, read_rectangles, write_rectangles
 from jaxgrasp.data.sample import DataError
 from jaxgrasp.grasp import Grasp, corners
@@ -48,15 +49,6 @@ def _is_image(path: pathlib.Path, suffix: str) -> bool:
     with open(path, "rb") as f:
         head = f.read(8)
     return any(head.startswith(m) for m in _MAGIC[suffix])
-
-
-def _atomic_write(path: pathlib.Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def _grasp_dict(g: Grasp, object_id: int | None = None) -> dict:
@@ -213,16 +205,16 @@ class FrameStore:
                         kept[tuple(getattr(g, k) for k in GRASP_FIELDS)] = rect
                 rects = np.array([kept.get(key) if key in kept else corners(*key)[0]
                                   for key in (tuple(g[k] for k in GRASP_FIELDS) for g in items)])
-                _atomic_write(path, lambda p, r=rects: write_rectangles(p, r))
+                write_atomically(path, lambda p, r=rects: write_rectangles(p, r))
             else:
                 path.unlink(missing_ok=True)
         ids = frame.path("cpos_ids.txt")
         if grasps:
-            _atomic_write(ids, lambda p: p.write_text("".join(f"{g['object_id']}\n" for g in grasps)))
+            write_atomically(ids, lambda p: p.write_text("".join(f"{g['object_id']}\n" for g in grasps)))
         else:
             ids.unlink(missing_ok=True)
         meta = {"version": version, "skipped": skipped, "written_by": "jaxgrasp.label"}
-        _atomic_write(frame.path("label.json"), lambda p: p.write_text(json.dumps(meta) + "\n"))
+        write_atomically(frame.path("label.json"), lambda p: p.write_text(json.dumps(meta) + "\n"))
 
 
 def _check_grasps(items, what: str, size: tuple[int, int], *, with_ids: bool) -> list[dict]:
