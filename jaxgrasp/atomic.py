@@ -19,3 +19,22 @@ def write_atomically(path: str | os.PathLike, write: Callable[[pathlib.Path], ob
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def write_directory_atomically(path: str | os.PathLike, write: Callable[[pathlib.Path], object]) -> pathlib.Path:
+    """`write(tmp)` creates the directory `tmp` (beside `path`); it then replaces `path`, whole: an existing
+    `path` is moved aside first and removed only once the new one is in place."""
+    import shutil
+    import tempfile
+
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    work = pathlib.Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    try:
+        write(work / "new")
+        if path.exists():
+            os.replace(path, work / "old")
+        os.replace(work / "new", path)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return path

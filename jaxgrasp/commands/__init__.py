@@ -24,6 +24,7 @@ COMMANDS = {
     "predict": "detect grasps in one camera frame (JSON + PNG)",
     "live": "detect grasps live on a RealSense camera (or librealsense's software device)",
     "ros_bag": "detect grasps in a ROS 2 bag, write the grasps as a bag",
+    "ensemble": "join checkpoints of one network (other seeds) into one ensemble checkpoint",
     "export": "export a checkpoint as torch / TorchScript / ONNX for a robot without JAX",
     "import_torch": "import the authors' PyTorch weights as a checkpoint",
     "calibrate": "hand-eye calibration (ChArUco images or synthetic poses)",

@@ -7,6 +7,7 @@
     network = jaxgrasp.models.describe(model)              # {'name', 'options'}: build(**network) rebuilds it
 """
 
+from jaxgrasp.models.ensemble import GraspEnsemble, members_of, stack_members
 from jaxgrasp.models.fold import fold_batchnorm
 from jaxgrasp.models.layers import ASPP, CBAM, ConvBN, Fire, nearest_indices, upsample_nearest
 from jaxgrasp.models.params import ParamRow, ParamTable, count_params, module_calls, param_table
@@ -22,9 +23,10 @@ from jaxgrasp.models.registry import (
 from jaxgrasp.models.squeezenet import CONV10_FEATURES, NUM_ANGLE_CLASSES, GraspSqueezeNet, output_names
 
 __all__ = [
-    "ASPP", "CBAM", "CONV10_FEATURES", "ConvBN", "Fire", "GraspSqueezeNet", "NETWORKS", "NUM_ANGLE_CLASSES", "ParamRow",
+    "ASPP", "CBAM", "CONV10_FEATURES", "ConvBN", "Fire", "GraspEnsemble", "GraspSqueezeNet", "NETWORKS",
+    "NUM_ANGLE_CLASSES", "ParamRow",
     "ParamTable",
     "abstract_variables", "build", "build_network", "count_params", "describe", "fold_batchnorm", "init_variables",
-    "module_calls",
+    "members_of", "module_calls", "stack_members",
     "nearest_indices", "output_names", "param_table", "random_variables", "upsample_nearest",
 ]

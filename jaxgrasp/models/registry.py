@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgrasp.models.ensemble import GraspEnsemble, members_of
 from jaxgrasp.models.squeezenet import ASPP_PLACEMENTS, HEADS, GraspSqueezeNet, default_aspp_channels
 
 # name -> (fixed fields, options the name accepts besides in_channels)
@@ -36,11 +37,13 @@ def _positive_int(name: str, value: Any) -> int:
 
 def _checked(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
     """Validate and normalise options for network ``name`` (tuples for lists, resolved defaults)."""
-    allowed = NETWORKS[name][1]
+    allowed = (*NETWORKS[name][1], "members")
     unknown = sorted(set(options) - set(allowed))
     if unknown:
         raise ValueError(f"network {name!r} takes no option(s) {unknown}; it accepts in_channels and {list(allowed)}")
     out = dict(options)
+    if "members" in out:
+        _positive_int("members", out["members"])
     if "head" in out and out["head"] not in HEADS:
         raise ValueError(f"option head must be one of {HEADS}, got {out['head']!r}")
     if "cbam_reduction" in out:
@@ -67,7 +70,8 @@ def build(name: str, in_channels: int = 1, **options: Any) -> GraspSqueezeNet:
     ``in_channels``: 1 depth, 3 RGB, 4 RGB-D. Options: ``head`` ('regression' | 'classification'),
     ``head_features`` (conv10's width, the authors' 4 by default),
     ``cbam_reduction`` (CBAM nets), ``aspp_rates``, ``aspp_placement`` ('conv10' | 'fire9'), ``aspp_channels``
-    (ASPP net). ``build(**describe(model))`` also works: an ``options`` mapping is merged in.
+    (ASPP net), ``members`` (any net; above 1 an ensemble of that many, `jaxgrasp.models.ensemble`).
+    ``build(**describe(model))`` also works: an ``options`` mapping is merged in.
     """
     if name not in NETWORKS:
         raise ValueError(f"unknown network {name!r}; known: {sorted(NETWORKS)}")
@@ -75,7 +79,11 @@ def build(name: str, in_channels: int = 1, **options: Any) -> GraspSqueezeNet:
     options = {**nested, **options}
     in_channels = options.pop("in_channels", in_channels)
     _positive_int("in_channels", in_channels)
-    return GraspSqueezeNet(in_channels=in_channels, **NETWORKS[name][0], **_checked(name, options))
+    options = _checked(name, options)
+    members = options.pop("members", 1)
+    if members > 1:
+        return GraspEnsemble(in_channels=in_channels, members=members, **NETWORKS[name][0], **options)
+    return GraspSqueezeNet(in_channels=in_channels, **NETWORKS[name][0], **options)
 
 
 def describe(model: GraspSqueezeNet) -> dict[str, Any]:
@@ -95,6 +103,8 @@ def describe(model: GraspSqueezeNet) -> dict[str, Any]:
         elif key == "aspp_channels" and value is None:
             value = default_aspp_channels(model.aspp_placement, model.head_features)
         options[key] = value
+    if members_of(model) > 1:  # absent for a single network, so its description is what it always was
+        options["members"] = members_of(model)
     return {"name": name, "options": options}
 
 

@@ -14,6 +14,7 @@ if importlib.util.find_spec("torch") is None:  # pragma: no cover - depends on t
     raise ImportError("jaxgrasp.torch needs PyTorch, which is not installed: pip install 'jaxgrasp[torch]'")
 
 from jaxgrasp.torch.networks import (
+    GraspEnsembleTorch,
     GraspSqueezeNetTorch,
     GraspSqueezeNetTorchClass,
     build_torch,
@@ -36,6 +37,7 @@ def __getattr__(name):
 
 
 __all__ = [
-    "ConversionError", "GraspSqueezeNetTorch", "GraspSqueezeNetTorchClass", "build_torch", "from_config",
+    "ConversionError", "GraspEnsembleTorch", "GraspSqueezeNetTorch", "GraspSqueezeNetTorchClass", "build_torch",
+    "from_config",
     "jax_to_torch", "key_map", "load_state_dict_file", "mirror", "mirror_fields", "run_torch", "torch_to_jax",
 ]

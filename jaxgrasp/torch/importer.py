@@ -11,14 +11,13 @@ from __future__ import annotations
 import dataclasses
 import os
 import pathlib
-import shutil
-import tempfile
 from typing import Any, Mapping
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgrasp.atomic import write_directory_atomically
 from jaxgrasp.models.params import count_params
 from jaxgrasp.models.registry import build_network, describe
 from jaxgrasp.torch.convert import ConversionError, load_state_dict_file, torch_to_jax
@@ -70,20 +69,8 @@ def import_state_dict(state_dict_path: str | os.PathLike, network, out: str | os
     if not diff < PARITY_TOLERANCE:
         raise ConversionError(f"{state_dict_path}: torch and jax outputs differ by {diff:.3g} after conversion "
                               f"(tolerance {PARITY_TOLERANCE}); nothing written")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
-        save_variables(tmp / "ckpt", variables, network_description,
-                       config={"imported_from": os.fspath(state_dict_path)}, input=input_spec)
-        if out.exists():
-            old = pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-            os.replace(out, old / out.name)
-            os.replace(tmp / "ckpt", out)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp / "ckpt", out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    write_directory_atomically(out, lambda tmp: save_variables(
+        tmp, variables, network_description, config={"imported_from": os.fspath(state_dict_path)}, input=input_spec))
     return ImportReport(state_dict=os.fspath(state_dict_path), out=os.fspath(out), network=network_description,
                         tensors=len(state), params=count_params(variables["params"]), max_abs_diff=diff,
                         check_size=check_size)

@@ -33,7 +33,7 @@ from jaxgrasp.grasp import NUM_ANGLE_CLASSES
 # Nothing here imports JAX at module level: ``from_config`` builds a mirror from plain constructor fields (an
 # export's JSON sidecar) on a machine without JAX; ``mirror`` and ``build_torch`` import the registry lazily.
 MIRROR_FIELDS = ("in_channels", "head", "cbam", "cbam_reduction", "aspp", "aspp_rates", "aspp_placement",
-                 "aspp_channels", "head_features")
+                 "aspp_channels", "head_features", "members")
 
 
 def conv_bn_relu(cin: int, cout: int, kernel: int, *, bias: bool = True, dilation: int = 1) -> nn.Sequential:
@@ -185,26 +185,59 @@ class GraspSqueezeNetTorchClass(GraspSqueezeNetTorch):
         return self.pos_output(h), self.angle_output(h), self.width_output(h)
 
 
+class GraspEnsembleTorch(nn.Module):
+    """The mirror of ``jaxgrasp.models.GraspEnsemble``: ``members`` mirrors (a ModuleList, whose index i is the
+    linen ``members_i``), their maps combined by the ensemble's rule (means; the angle classes' mean softmax as
+    log-probabilities)."""
+
+    def __init__(self, members: int, **fields: Any):
+        super().__init__()
+        if isinstance(members, bool) or not isinstance(members, int) or members < 2:
+            raise ValueError(f"an ensemble needs members >= 2, got {members!r}")
+        self.members = nn.ModuleList(_single(fields) for _ in range(members))
+        self.head = self.members[0].head
+        self.output_names = self.members[0].output_names
+
+    def forward(self, x: torch.Tensor):
+        outputs = [member(x) for member in self.members]
+        combined = []
+        for name, maps in zip(self.output_names, zip(*outputs)):
+            stacked = torch.stack(maps)
+            if name == "angle_logits":
+                combined.append(torch.logsumexp(F.log_softmax(stacked, dim=2), dim=0) - float(np.log(len(maps))))
+            else:
+                combined.append(stacked.mean(0))
+        return tuple(combined)
+
+
 def mirror_fields(network: Any) -> dict[str, Any]:
     """The mirror's constructor fields (JSON-able) for a linen module, network description or name: what
     ``from_config`` takes. Needs JAX (it resolves the description through ``jaxgrasp.models``)."""
+    from jaxgrasp.models.ensemble import members_of
     from jaxgrasp.models.registry import build_network
 
     model = build_network(network)
-    return dict(in_channels=int(model.in_channels), head=model.head, cbam=bool(model.cbam),
-                cbam_reduction=int(model.cbam_reduction), aspp=bool(model.aspp),
-                aspp_rates=[int(r) for r in model.aspp_rates], aspp_placement=model.aspp_placement,
-                aspp_channels=None if model.aspp_channels is None else int(model.aspp_channels),
-                head_features=int(model.head_features))
+    fields = dict(in_channels=int(model.in_channels), head=model.head, cbam=bool(model.cbam),
+                  cbam_reduction=int(model.cbam_reduction), aspp=bool(model.aspp),
+                  aspp_rates=[int(r) for r in model.aspp_rates], aspp_placement=model.aspp_placement,
+                  aspp_channels=None if model.aspp_channels is None else int(model.aspp_channels),
+                  head_features=int(model.head_features))
+    return fields if members_of(model) == 1 else {**fields, "members": members_of(model)}
 
 
-def from_config(config: Mapping[str, Any]) -> GraspSqueezeNetTorch:
+def from_config(config: Mapping[str, Any]) -> GraspSqueezeNetTorch | GraspEnsembleTorch:
     """A fresh mirror from constructor fields (``mirror_fields``' dict) or from an export's JSON sidecar
     (which holds them under ``'mirror'``). Pure torch: no JAX is imported."""
     fields = dict(config.get("mirror", config))
     unknown = sorted(set(fields) - set(MIRROR_FIELDS))
     if unknown:
         raise ValueError(f"mirror config has unknown field(s) {unknown}; expected some of {list(MIRROR_FIELDS)}")
+    members = fields.pop("members", 1)
+    return _single(fields) if members == 1 else GraspEnsembleTorch(members, **fields)
+
+
+def _single(fields: Mapping[str, Any]) -> GraspSqueezeNetTorch:
+    fields = dict(fields)
     if "aspp_rates" in fields:
         fields["aspp_rates"] = tuple(fields["aspp_rates"])
     cls = GraspSqueezeNetTorchClass if fields.get("head") == "classification" else GraspSqueezeNetTorch
