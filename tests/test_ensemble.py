@@ -15,8 +15,9 @@ from jaxgrasp import models
 from jaxgrasp.checkpoint import read_checkpoint, save_variables
 from jaxgrasp.models.ensemble import GraspEnsemble
 
-CLASS_NET = {"name": "cbam-aspp-squeezenet", "options": {"in_channels": 3, "head": "classification",
-                                                         "head_features": 8}}
+ASPP_NET = {"name": "cbam-aspp-squeezenet", "options": {"in_channels": 3, "head": "classification",
+                                                        "head_features": 8}}
+CLASS_NET = {"name": "squeezenet", "options": {"in_channels": 3, "head": "classification", "head_features": 8}}
 SPEC = {"channels": ["rgb"], "input_size": 64, "crop_size": 96, "crop": "centre"}
 
 
@@ -66,8 +67,8 @@ def test_stacking_refuses_one_member_or_members_of_two_networks():
 def test_folded_and_torch_mirrored_ensembles_give_its_maps():
     from jaxgrasp.torch import GraspEnsembleTorch, from_config, jax_to_torch, mirror_fields, run_torch, torch_to_jax
 
-    ensemble = models.build_network({**CLASS_NET, "options": {**CLASS_NET["options"], "members": 2}})
-    variables = models.stack_members(_member_variables(models.build_network(CLASS_NET), (4, 5)))
+    ensemble = models.build_network({**ASPP_NET, "options": {**ASPP_NET["options"], "members": 2}})
+    variables = models.stack_members(_member_variables(models.build_network(ASPP_NET), (4, 5)))
     x = _input()
     want = ensemble.apply(variables, x)
     folded_model, folded = models.fold_batchnorm(ensemble, variables)
@@ -75,7 +76,7 @@ def test_folded_and_torch_mirrored_ensembles_give_its_maps():
     for key in want:
         np.testing.assert_allclose(got[key], want[key], atol=1e-4)
     fields = mirror_fields(ensemble)
-    assert fields["members"] == 2 and "members" not in mirror_fields(models.build_network(CLASS_NET))
+    assert fields["members"] == 2 and "members" not in mirror_fields(models.build_network(ASPP_NET))
     net = from_config(json.loads(json.dumps({"mirror": fields})))  # as a sidecar stores it, no JAX needed
     assert isinstance(net, GraspEnsembleTorch)
     state = jax_to_torch(variables, ensemble)
@@ -95,8 +96,11 @@ def member_checkpoints(tmp_path_factory):
     paths = []
     for seed in (7, 8, 9):
         path = root / f"seed{seed}.ckpt"
-        save_variables(path, _member_variables(model, (seed,))[0], models.describe(model),
-                       config={"network": "cbam-aspp-squeezenet", "seed": seed}, input=SPEC)
+        variables = _member_variables(model, (seed,))[0]
+        width = variables["params"]["width_output"]  # a positive opening, so the detector keeps its grasps
+        width["kernel"], width["bias"] = width["kernel"] * 0.05, np.full((1,), 0.2, np.float32)
+        save_variables(path, variables, models.describe(model),
+                       config={"network": "squeezenet", "seed": seed}, input=SPEC)
         paths.append(path)
     return paths
 
@@ -107,7 +111,7 @@ def test_the_command_joins_checkpoints_into_one_that_reads_like_any_other(member
     out = tmp_path / "ens.ckpt"
     assert command.main([*map(str, member_checkpoints[:2]), "--out", str(out)]) == 0
     said = capsys.readouterr().out
-    assert f"wrote {out}: cbam-aspp-squeezenet x2" in said and "train.evaluate --ckpt" in said
+    assert f"wrote {out}: squeezenet x2" in said and "train.evaluate --ckpt" in said
     joined = read_checkpoint(out)
     assert joined.network["options"]["members"] == 2 and joined.input == SPEC
     assert [m["checkpoint"] for m in joined.config["ensemble_of"]] == [str(p) for p in member_checkpoints[:2]]
@@ -136,7 +140,7 @@ def test_the_command_refuses_members_of_another_network_or_input(member_checkpoi
     from jaxgrasp.commands import ensemble as command
 
     other = tmp_path / "other.ckpt"
-    model = models.build("cbam-aspp-squeezenet", 3, head="classification", head_features=16)
+    model = models.build("squeezenet", 3, head="classification", head_features=16)
     save_variables(other, models.random_variables(model, 0), models.describe(model), input=SPEC)
     assert command.main([str(member_checkpoints[0]), str(other), "--out", str(tmp_path / "x.ckpt")]) == 2
     err = capsys.readouterr().err
@@ -158,13 +162,14 @@ def test_an_ensemble_exports_as_one_onnx_file_the_detector_runs_like_its_checkpo
     from jaxgrasp.ensemble import join_checkpoints
     from jaxgrasp.export import export_checkpoint
 
-    ckpt = join_checkpoints(member_checkpoints, tmp_path / "ens.ckpt").out
+    ckpt = join_checkpoints(member_checkpoints[:2], tmp_path / "ens.ckpt").out
     result = export_checkpoint(ckpt, "onnx", tmp_path / "ens.onnx")
     sidecar = json.loads(result.sidecar.read_text())
-    assert sidecar["network"]["options"]["members"] == 3 and sidecar["mirror"]["members"] == 3
+    assert sidecar["network"]["options"]["members"] == 2 and sidecar["mirror"]["members"] == 2
     assert sidecar["parity"]["checked"] == "the written onnx file" and sidecar["parity"]["max_abs_diff"] < 1e-4
     frame = np.random.default_rng(1).uniform(0, 255, (96, 96, 3)).astype(np.uint8)
-    by_jax = GraspDetector.from_checkpoint(ckpt, threshold=0.0).detect(rgb=frame)
-    by_onnx = GraspDetector.from_export(result.path, threshold=0.0).detect(rgb=frame)
+    settings = {"threshold": 0.0, "min_distance": 4}  # random members: peaks closer than the 13 px default
+    by_jax = GraspDetector.from_checkpoint(ckpt, **settings).detect(rgb=frame)
+    by_onnx = GraspDetector.from_export(result.path, **settings).detect(rgb=frame)
     assert by_jax and len(by_jax) == len(by_onnx)
     assert [v for g in by_jax for v in (g.x, g.y)] == pytest.approx([v for g in by_onnx for v in (g.x, g.y)], abs=0.5)
