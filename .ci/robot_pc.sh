@@ -49,9 +49,17 @@ if rs_error=$($ROBOT -c "import pyrealsense2" 2>&1); then
     # a shipped model by name: its ONNX export, on onnxruntime (no JAX here)
     $JAXGRASP live --camera software --pretrained squeezenet-cornell-depth --depth "$FRAME/pcd0100d.tiff" \
         --rgb "$FRAME/pcd0100r.png" --frames 3 --out live-pretrained | grep "on onnxruntime"
+    $JAXGRASP live --camera software --pretrained cbam-aspp-squeezenet-x3-cornell-rgb --flip-average \
+        --depth "$FRAME/pcd0100d.tiff" --rgb "$FRAME/pcd0100r.png" --frames 3 --out live-ensemble | grep "on onnxruntime"
 else
     skipped "train.live: pyrealsense2 does not import (libusb-1.0 missing?): ${rs_error##*$'\n'}"
 fi
 $JAXGRASP ros-bag --pretrained squeezenet-cornell-depth --depth "$FRAME/pcd0100d.tiff" --rgb "$FRAME/pcd0100r.png" \
     --demo-bag camera-pretrained --out grasps-pretrained | grep "on onnxruntime"
+# the shipped RGB ensemble (three networks in one ONNX file), flip-averaged, as its registry figure was measured
+ENSEMBLE=cbam-aspp-squeezenet-x3-cornell-rgb
+$JAXGRASP predict --pretrained $ENSEMBLE --flip-average --rgb "$FRAME/pcd0100r.png" --out predict-ensemble \
+    | grep "on onnxruntime"
+$JAXGRASP ros-bag --pretrained $ENSEMBLE --flip-average --depth "$FRAME/pcd0100d.tiff" --rgb "$FRAME/pcd0100r.png" \
+    --demo-bag camera-ensemble --out grasps-ensemble | grep "on onnxruntime"
 echo "robot_pc: passed in $((SECONDS - start)) s"

@@ -21,7 +21,9 @@ SHIPPED = ["pretrained/squeezenet-cornell-depth.npz", "pretrained/squeezenet-cor
            "pretrained/squeezenet-cornell-depth.onnx.json", "pretrained/LICENSE-squeezenet-cornell-depth.txt",
            "pretrained/cbam-aspp-squeezenet-cornell-rgb.npz", "pretrained/cbam-aspp-squeezenet-cornell-rgb.onnx",
            "pretrained/cbam-aspp-squeezenet-cornell-rgb.onnx.json", "pretrained/cbam-aspp-squeezenet-cornell-rgb.int8.onnx",
-           "pretrained/cbam-aspp-squeezenet-cornell-rgb.int8.onnx.json", "ros/launch/grasp_detector.launch.py"]
+           "pretrained/cbam-aspp-squeezenet-cornell-rgb.int8.onnx.json",
+           "pretrained/cbam-aspp-squeezenet-x3-cornell-rgb.npz", "pretrained/cbam-aspp-squeezenet-x3-cornell-rgb.onnx",
+           "pretrained/cbam-aspp-squeezenet-x3-cornell-rgb.onnx.json", "ros/launch/grasp_detector.launch.py"]
 wheel = zipfile.ZipFile(glob.glob(f"{dist}/jaxgrasp-*.whl")[0]).namelist()
 top = sorted({n.split("/")[0] for n in wheel if not n.split("/")[0].endswith(".dist-info")})
 if top != ["jaxgrasp"]:

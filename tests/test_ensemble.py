@@ -173,3 +173,23 @@ def test_an_ensemble_exports_as_one_onnx_file_the_detector_runs_like_its_checkpo
     by_onnx = GraspDetector.from_export(result.path, **settings).detect(rgb=frame)
     assert by_jax and len(by_jax) == len(by_onnx)
     assert [v for g in by_jax for v in (g.x, g.y)] == pytest.approx([v for g in by_onnx for v in (g.x, g.y)], abs=0.5)
+
+
+def test_the_shipped_ensemble_is_the_one_its_run_measured():
+    """The registry's figures are those benchmarks.ensemble_real read once on test, for these members."""
+    import pathlib
+
+    from jaxgrasp import pretrained
+
+    entry = pretrained.get("cbam-aspp-squeezenet-x3-cornell-rgb")
+    run = json.loads((pathlib.Path(__file__).resolve().parents[1] / "docs/results/real/ensemble/result.json")
+                     .read_text())
+    assert entry.network["options"]["members"] == len(run["members"]) == entry.accuracy["members"] == 3
+    test = run["test"]
+    assert entry.accuracy["test_top1"] == pytest.approx(test["ensemble_plain"]["accuracy"], abs=5e-4)
+    assert entry.accuracy["test_top1_flip_average"] == pytest.approx(test["ensemble_flip_average"]["accuracy"],
+                                                                     abs=5e-4)
+    assert entry.accuracy["member_test_top1"] == pytest.approx(
+        [test[f"seed{m['seed']}"]["accuracy"] for m in run["members"]], abs=5e-4)
+    assert entry.accuracy["val_top1"] == pytest.approx(run["val"]["plain"]["accuracy"], abs=5e-4)
+    assert test["ensemble_plain"]["accuracy"] > max(test[f"seed{m['seed']}"]["accuracy"] for m in run["members"])

@@ -99,6 +99,10 @@ def test_the_shipped_rgb_model_carries_the_map_its_calibration_run_measured():
             {"raw": run[kind]["test_before"]["ece"], "calibrated": run[kind]["test_after"]["ece"]}, abs=1e-4)
         assert run[kind]["test_after"]["ece"] < run[kind]["test_before"]["ece"]
     assert quality_calibration("squeezenet-cornell-depth") is None  # no real validation set at hand
+    # the ensemble: its val-fitted map read worse on test than its raw quality (docs/results/real/ensemble)
+    assert quality_calibration("cbam-aspp-squeezenet-x3-cornell-rgb") is None
+    ensemble = json.loads((ROOT / "docs/results/real/ensemble/result.json").read_text())["calibration"]["plain"]
+    assert ensemble["test_after"]["ece"] > ensemble["test_before"]["ece"]
 
 
 @pytest.mark.slow

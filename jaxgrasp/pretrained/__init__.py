@@ -141,6 +141,40 @@ MODELS: dict[str, PretrainedModel] = {m.name: m for m in (
                                     "best_grasp_moved_over_half_a_pixel": "104/469 crops"}),
         ),
     ),
+    PretrainedModel(
+        name="cbam-aspp-squeezenet-x3-cornell-rgb",
+        file="cbam-aspp-squeezenet-x3-cornell-rgb.npz",
+        sha256="8925b288d9f46e72342a0ef910c90329e263713011f31b020970cbe594aa6a70",
+        network={"name": "cbam-aspp-squeezenet",
+                 "options": {"in_channels": 3, "head": "classification", "head_features": 32, "cbam_reduction": 16,
+                             "aspp_rates": [6, 12, 18], "aspp_placement": "conv10", "aspp_channels": 32,
+                             "members": 3}},
+        input={"channels": ["rgb"], "input_size": 128, "crop_size": 320, "crop": "centre"},
+        training={"dataset": "cornell-crops", "use_depth": False, "use_rgb": True, "input_size": 128,
+                  "crop_size": 224, "crop": "centre"},
+        training_data="real Cornell RGB crops (../shared/data/real/cornell-crops-train): the 1,652 crops of 413 "
+                      "source photographs in the train part of a by-source 0.7/0.15/0.15 split written before "
+                      "training (docs/results/real/ensemble/split.json, split seed 1)",
+        protocol="an ensemble of 3 runs of python -m train.pretrain --recipe cornell-crops (seeds 0, 1, 2; 18,880 "
+                 "samples each, 128 px input, 224 px crop), each checkpoint chosen on the split's val part (352 "
+                 "crops of 88 sources), joined by python -m train.ensemble (the members' maps averaged); scored "
+                 "once on the split's test part (356 crops of 89 other sources), decoded on the grasp probability "
+                 "(python -m benchmarks.ensemble_real)",
+        accuracy={"test_top1": 0.896, "test_top5": 0.924, "test_top1_angle_ok": 0.992, "test_top1_place_ok": 0.921,
+                  "test_top1_flip_average": 0.893, "val_top1": 0.804, "val_top1_flip_average": 0.827,
+                  "test_crops": 356, "test_sources": 89, "val_crops": 352, "members": 3,
+                  "member_test_top1": [0.885, 0.860, 0.857], "training_samples": 3 * 18880,
+                  "training_wall_minutes": 87, "training_machine": "2-core AMD EPYC, the 3 members at once",
+                  "flip_average_in_figure": False, "ensemble_in_figure": True},
+        exports=(
+            # one ONNX file holding the 3 members and their averaging; no int8 export (its float-kept layers are
+            # chosen for one network, and the int8 file of the single model was not faster: docs/runtimes.md)
+            ShippedExport(runtime="onnxruntime", file="cbam-aspp-squeezenet-x3-cornell-rgb.onnx",
+                          sha256="7edd9ee1a40bf7241e15a5005012a98498a929743784c9b43a94e2666e5905bf",
+                          sidecar_sha256="6e30f8c33ab697555ec64a338d66ae1f696c9e200f11c928662c7cab0969a848",
+                          accuracy={"parity_max_abs_diff": 2.5e-05}),
+        ),
+    ),
 )}
 
 

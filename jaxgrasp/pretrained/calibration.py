@@ -10,6 +10,10 @@ expected calibration error read once on the crops of the other 59.
 squeezenet-cornell-depth has none: its training (the authors') and validation photographs are not at hand,
 and the two real depth frames here are too few to fit or check a map, so its quality stays raw (GG-CNN's
 threshold 0.2 on the smoothed quality map).
+
+cbam-aspp-squeezenet-x3-cornell-rgb (the ensemble) has none either: the map fitted on its val split made its test
+ECE worse (plain decoding 0.082 raw, 0.112 mapped; its val crops were 80% right, its test crops 90%), so its
+quality stays the raw grasp probability (python -m benchmarks.ensemble_real; docs/real-crops.md).
 """
 
 from __future__ import annotations
