@@ -71,10 +71,12 @@ print(json.dumps({{"rc": rc, "refused": refused, "ckpt_refused": sorted(set(REFU
     assert run.returncode == 0, run.stderr
     result = json.loads(run.stdout.splitlines()[-1])
     assert result["refused"] == [], f"the robot side tried to import {result['refused']}"
-    assert any(name.partition(".")[0] == "jax" for name in result["ckpt_refused"]), result
+    jax_stack = ("jax", "jaxlib", "flax", "optax", "orbax")  # whichever of them the model code imports first
+    assert any(name.partition(".")[0] in jax_stack for name in result["ckpt_refused"]), result
     assert result["rc"].pop("ros_bag --ckpt") == 2
     assert set(result["rc"].values()) == {0}, run.stdout + run.stderr
-    assert "--ckpt " + str(tmp_path) + " runs the JAX model, and this install has no jax" in run.stderr
+    said = "--ckpt " + str(tmp_path) + " runs the JAX model, and this install has no "
+    assert any(said + name in run.stderr for name in result["ckpt_refused"]), run.stderr
     assert "pip install 'jaxgrasp[train]'" in run.stderr
     assert "ros_bag: 1 frames" in run.stdout and (tmp_path / "predict" / "depth.grasps.json").is_file()
     assert pathlib.Path(tmp_path / "grasps" / "metadata.yaml").is_file()
