@@ -33,7 +33,7 @@ def join_checkpoints(checkpoints: Sequence[str | os.PathLike], out: str | os.Pat
     renamed into place). They must hold one network with one configuration and one input spec."""
     from jaxgrasp import models
     from jaxgrasp.checkpoint import read_checkpoint, save_variables
-    from jaxgrasp.models.ensemble import MEMBER
+    from jaxgrasp.models.ensemble import unstack_members
 
     if len(checkpoints) < 2:
         raise ValueError(f"an ensemble joins at least 2 checkpoints, got {len(checkpoints)}")
@@ -52,10 +52,7 @@ def join_checkpoints(checkpoints: Sequence[str | os.PathLike], out: str | os.Pat
         elif ckpt.input != first.input:
             raise ValueError(f"{path}: input spec {ckpt.input} is not {checkpoints[0]}'s {first.input}; the members "
                              f"must take one input")
-        count = ckpt.network["options"].get("members", 1)
-        variables = ckpt.variables
-        members += [variables] if count == 1 else \
-            [{c: variables[c][MEMBER.format(i)] for c in ("params", "batch_stats")} for i in range(count)]
+        members += unstack_members(ckpt.variables, ckpt.network["options"].get("members", 1))
         sources.append((os.fspath(path), ckpt.step))
     network = _single(first.network)
     network["options"]["members"] = len(members)

@@ -76,4 +76,13 @@ def stack_members(member_variables: Sequence[Mapping[str, Any]]) -> dict:
     return {c: {MEMBER.format(i): v[c] for i, v in enumerate(member_variables)} for c in ("params", "batch_stats")}
 
 
-__all__ = ["GraspEnsemble", "MEMBER", "average_maps", "member_fields", "members_of", "stack_members"]
+def unstack_members(variables: Mapping[str, Any], members: int) -> list[dict]:
+    """The members' own ``{'params', 'batch_stats'}`` from an ensemble's (the inverse of `stack_members`);
+    ``members`` 1 is a single network, returned as it is."""
+    if members == 1:
+        return [dict(variables)]
+    return [{c: variables[c][MEMBER.format(i)] for c in ("params", "batch_stats")} for i in range(members)]
+
+
+__all__ = ["GraspEnsemble", "MEMBER", "average_maps", "member_fields", "members_of", "stack_members",
+           "unstack_members"]
