@@ -31,8 +31,9 @@ def authors_weights() -> pathlib.Path:
 
 # The files whose tests take minutes, longest first: run first, so that the test workers (`-n 2 --dist
 # loadfile`, the README's command) share them out and the many short files fill in around them.
-LONG_FILES = ("test_distributed.py", "test_paper.py", "test_benchmarks.py", "test_faults.py", "test_training.py",
-              "test_pretrained.py", "test_finetune.py", "test_docs.py")
+LONG_FILES = ("test_benchmarks.py", "test_faults.py", "test_distributed.py", "test_training.py", "test_pretrained.py",
+              "test_docs.py", "test_paper.py", "test_models.py", "test_finetune.py", "test_ensemble.py",
+              "test_learning_curve.py", "test_pretrained_exports.py", "test_torch_conversion.py")
 
 
 def pytest_collection_modifyitems(config, items):

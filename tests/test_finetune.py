@@ -93,7 +93,7 @@ def finetuned(multi_root, pretrained, tmp_path_factory):
 def test_frozen_leaves_are_bit_identical_and_trainable_ones_moved(finetuned, pretrained):
     config, result = finetuned
     ckpt = _flat(read_checkpoint(pretrained).variables)
-    fresh = _flat(models.init_variables(models.build("squeezenet"), jax.random.key(config.seed), (64, 64)))
+    fresh = _flat(models.init_variables(models.build("squeezenet"), jax.random.key(config.seed)))
     epoch1 = _flat(read_checkpoint(result.ckpt_dir, 2).variables)  # the end of the frozen epoch
     frozen_modules = BACKBONE - {"fire9"}
     counts = {"frozen": 0, "moved": 0}
@@ -227,7 +227,7 @@ def test_finetune_command_writes_checkpoint_curves_and_prediction_figure(command
             assert value.tobytes() == init[path].tobytes(), path
         else:
             assert not np.array_equal(value, init[path]), path
-    fresh = _flat(models.init_variables(models.build("squeezenet"), jax.random.key(TrainConfig.seed), (64, 64)))
+    fresh = _flat(models.init_variables(models.build("squeezenet"), jax.random.key(TrainConfig.seed)))
     for path in [p for p in final if p.split("/")[1] not in BACKBONE]:
         assert not np.array_equal(final[path], fresh[path]), f"{path} did not train"
 

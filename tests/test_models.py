@@ -46,7 +46,7 @@ def test_squeezenet_has_the_authors_209176_parameters():
 
 def test_init_variables_gives_params_and_torch_initial_statistics():
     model = models.build("squeezenet")
-    variables = models.init_variables(model, jax.random.key(0), input_size=(32, 32))
+    variables = models.init_variables(model, jax.random.key(0))
     assert set(variables) == {"params", "batch_stats"}
     assert models.count_params(variables["params"]) == 209_176
     stem_stats = variables["batch_stats"]["stem"]["bn"]
@@ -54,6 +54,23 @@ def test_init_variables_gives_params_and_torch_initial_statistics():
     np.testing.assert_array_equal(stem_stats["var"], np.ones(48, np.float32))
     assert variables["params"]["stem"]["conv"]["kernel"].shape == (3, 3, 1, 48)
     assert set(variables["params"]["fire2"]) == {"squeeze", "expand_1x1", "expand_3x3"}
+
+
+def test_init_variables_is_flax_init_at_any_size_and_compiles_once_per_network():
+    """The init is traced at one small size: the values are flax's own init at the run's size, and a second
+    init of an equal network (another key, another instance) reuses the compiled program."""
+    from jaxgrasp.models.registry import _init
+
+    model = models.build("squeezenet", in_channels=3)
+    variables = models.init_variables(model, jax.random.key(7))
+    direct = jax.jit(lambda key: model.init(key, jnp.zeros((1, 40, 48, 3)), train=False))(jax.random.key(7))
+    assert jax.tree.structure(variables) == jax.tree.structure(dict(direct))
+    for ours, flax_own in zip(jax.tree.leaves(variables), jax.tree.leaves(dict(direct))):
+        np.testing.assert_array_equal(ours, flax_own)
+    compiled = _init._cache_size()
+    again = models.init_variables(models.build("squeezenet", in_channels=3), jax.random.key(8))
+    assert _init._cache_size() == compiled
+    assert not np.array_equal(again["params"]["stem"]["conv"]["kernel"], variables["params"]["stem"]["conv"]["kernel"])
 
 
 @pytest.mark.parametrize("name,in_channels,sizes", [

@@ -1,7 +1,7 @@
 """Grasp networks in Flax linen: registry, layers, param counts and losses (never imports torch).
 
     model = jaxgrasp.models.build('cbam-squeezenet', in_channels=1)
-    variables = jaxgrasp.models.init_variables(model, jax.random.key(0), input_size=(300, 300))
+    variables = jaxgrasp.models.init_variables(model, jax.random.key(0))  # any input size
     maps = model.apply(variables, x, train=False)          # dict of (B,H,W,1) maps
     maps, updates = model.apply(variables, x, train=True, mutable=['batch_stats'])
     network = jaxgrasp.models.describe(model)              # {'name', 'options'}: build(**network) rebuilds it

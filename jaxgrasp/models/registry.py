@@ -9,6 +9,7 @@ if defaults change. (An "input spec" is something else: what the network was tra
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Mapping
 
 import flax.linen as nn
@@ -119,18 +120,27 @@ def build_network(network: Mapping[str, Any] | GraspSqueezeNet | str) -> GraspSq
     return build(network["name"], **dict(network.get("options", {})))
 
 
-def init_variables(model: nn.Module, rng: jax.Array, input_size: int | tuple[int, int] = (64, 64)) -> dict:
-    """Fresh ``{'params', 'batch_stats'}`` for ``model`` (shapes do not depend on ``input_size``)."""
-    h, w = (input_size, input_size) if isinstance(input_size, int) else tuple(input_size)
-    x = jnp.zeros((1, h, w, model.in_channels), jnp.float32)
-    variables = jax.jit(lambda key, inp: model.init(key, inp, train=False))(rng, x)
+# The size every init is traced at: parameters depend on the input's channels, never on its size, so one
+# size lets the jit cache (and the persistent XLA cache) serve every init of a network, whatever the run's size.
+INIT_SIZE = 32
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _init(model: nn.Module, rng: jax.Array) -> dict:
+    variables = model.init(rng, jnp.zeros((1, INIT_SIZE, INIT_SIZE, model.in_channels), jnp.float32), train=False)
     return {"params": variables["params"], "batch_stats": variables["batch_stats"]}
+
+
+def init_variables(model: nn.Module, rng: jax.Array) -> dict:
+    """Fresh ``{'params', 'batch_stats'}`` for ``model``, the same for any input size. Compiled once per network
+    configuration (modules compare by their fields): an init compiles for 10-20 s on a CPU."""
+    return _init(model, rng)
 
 
 def abstract_variables(model: nn.Module) -> dict:
     """``{'params', 'batch_stats'}`` as ``jax.ShapeDtypeStruct`` leaves, traced without compiling anything:
     the restore target for checkpoints and the reference structure for conversions (init compiles for seconds)."""
-    x = jax.ShapeDtypeStruct((1, 32, 32, model.in_channels), jnp.float32)
+    x = jax.ShapeDtypeStruct((1, INIT_SIZE, INIT_SIZE, model.in_channels), jnp.float32)
     shapes = jax.eval_shape(lambda k, inp: model.init(k, inp, train=False), jax.random.key(0), x)
     return {c: shapes[c] for c in ("params", "batch_stats")}
 

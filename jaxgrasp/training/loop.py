@@ -99,7 +99,7 @@ def fit(config: TrainConfig, *, say=print, init: Checkpoint | None = None) -> Ru
         init = read_checkpoint(config.init, variables=not resuming)  # a resumed run restores its own
     check_first_frame(config, reader, train_idx)
     model = build_model(config, init.network if init else None)
-    fresh = models.init_variables(model, jax.random.key(config.seed), (config.input_size, config.input_size))
+    fresh = models.init_variables(model, jax.random.key(config.seed))
     plan = transfer.plan(config, fresh, init.variables if init and not resuming else None, source=str(config.init))
     total_steps = config.epochs * config.batches_per_epoch
     tx = make_optimizer(config, total_steps, plan.labels, thaw_step=plan.thaw_step)
