@@ -44,3 +44,17 @@ def test_the_figure_of_a_shipped_model_goes_to_a_stated_folder(crops, tmp_path, 
     assert pathlib.Path(metrics["figure"]) == tmp_path / "figs" / f"{MODEL}.eval.png"
     assert f"figure: {tmp_path / 'figs' / f'{MODEL}.eval.png'}" in capsys.readouterr().out
     assert not list(tmp_path.glob("*.png"))
+
+
+@pytest.mark.slow
+def test_a_split_file_for_another_data_set_scores_its_part_only(crops, tmp_path):
+    """--dataset-path with --split-file scores the named part of that file, not every sample of the folder."""
+    from jaxgrasp.data.splits import Split
+
+    names = {"train": ["pcd0000r_preprocessed_1"], "val": [], "test": ["pcd0001r_preprocessed_1"]}
+    Split("object", 0, {"train": 0.5, "val": 0.0, "test": 0.5}, names).save(tmp_path / "split.json")
+    metrics = _evaluate(crops, "--split-file", "split.json", "--split", "test", "--figure", "t.png")
+    assert (metrics["split"], metrics["samples"]) == ("test", 1)
+    assert metrics["per_image_name"] == ["pcd0001r_preprocessed_1"]
+    everything = _evaluate(crops, "--figure", "a.png")  # no split named for the folder: every crop
+    assert (everything["split"], everything["samples"]) == ("all", 2)

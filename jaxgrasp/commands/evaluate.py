@@ -68,8 +68,10 @@ def main(argv=None):
                              "that fraction is scored, also on "
                              "another data set (default: val)")
     parser.add_argument("--dataset", default=None, help="score another data set: cornell, jacquard, cornell-crops")
-    parser.add_argument("--dataset-path", default=None, help="its folder")
-    parser.add_argument("--split-file", default=None, help="a split JSON to take --split from")
+    parser.add_argument("--dataset-path", default=None, help="its folder (every sample is scored, unless "
+                                                             "--split-file or a fraction --split names a part)")
+    parser.add_argument("--split-file", default=None, help="a split JSON to take --split from (also for "
+                                                           "--dataset-path's data)")
     parser.add_argument("--batch-size", type=int, default=None, help="evaluation batch size (default: the run's)")
     parser.add_argument("--top-k", "--n-grasps", dest="top_k", type=int, default=None,
                         help="k of the top-k accuracy: grasps decoded per image (--n-grasps: GG-CNN's name) "

@@ -37,8 +37,9 @@ def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", s
     """Top-1/top-k accuracy, losses and images/s of a checkpoint on a split of its data set.
 
     `overrides` are TrainConfig fields (e.g. dataset, dataset_path, split_file, batch_size, iou_threshold).
-    With another data set than the run's, every sample is scored ('all'), unless `fraction` (GG-CNN's
-    --split: the training fraction) is given: then `split` of a split made with that fraction is.
+    With another data set than the run's, every sample is scored ('all'), unless a split is named for it:
+    `split_file` (its `split` part is scored) or `fraction` (GG-CNN's --split, the training fraction: `split` of
+    a split made with that fraction).
     Writes `figure` (PNG) and `jacquard_output` (`jaxgrasp.training.predictions`) when given. `flip_average`:
     see `jaxgrasp.training.evaluate.evaluate`.
     """
@@ -50,7 +51,7 @@ def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", s
         raise ValueError(f"{ckpt}: the network takes {network['options']['in_channels']} input channels, the "
                          f"data flags give {config.in_channels} (--use-depth/--use-rgb)")
     reader, data_split = dataset_and_split(config, say=say)
-    every = split == "all" or (new_data and fraction is None)
+    every = split == "all" or (new_data and fraction is None and overrides.get("split_file") is None)
     indices = list(range(len(reader))) if every else data_split.indices(reader, split)
     model = models.build(network["name"], **network["options"])
     mesh = make_mesh(config.num_devices, batch_size=config.batch_size)
