@@ -14,6 +14,7 @@ from jaxgrasp.decode import peak_positions as host_peaks
 from jaxgrasp.device_decode import (
     _smooth_at,
     _window_max,
+    decode_arrays,
     decode_batch,
     decode_device,
     gaussian_kernel,
@@ -304,6 +305,10 @@ def test_bad_inputs_name_the_map():
     q = np.zeros((1, 16, 16), np.float32)
     with pytest.raises(KeyError, match="'width'"):
         decode_device({"quality": q, "cos": q, "sin": q})
+    with pytest.raises(KeyError, match="lack 'quality'"):  # the regression head needs its quality map
+        decode_device({"cos": q, "sin": q, "width": q})
+    with pytest.raises(KeyError, match="'cos' and 'sin'"):  # one of the two is not an angle
+        decode_device({"quality": q, "cos": q, "width": q})
     with pytest.raises(KeyError, match="angle_logits"):
         decode_device({"quality": q, "width": q})
     with pytest.raises(ValueError, match="'cos'"):
@@ -312,3 +317,97 @@ def test_bad_inputs_name_the_map():
         decode_device({"quality": q, "width": q, "angle_logits": np.zeros((1, 16, 16, 18), np.float32)})
     with pytest.raises(ValueError, match="min_distance"):
         decode_device({"quality": q, "cos": q, "sin": q, "width": q}, min_distance=-1)
+    with pytest.raises(ValueError, match=r"quality must be \(B, H, W\), got \(16, 16\)"):
+        peak_positions(q[0])
+
+
+def default_case():
+    """One image: a quality block of 0.5 whose peak lies exactly 20 px (the default min_distance) below the top
+    border, and a block of 0.9 nearer a corner than that, which only exclude_border=False would keep."""
+    q = np.zeros((1, 64, 64), np.float32)
+    q[0, 17:24, 29:36] = 0.5
+    q[0, 2:9, 2:9] = 0.9
+    width = np.full_like(q, 0.1)
+    return {"quality": q, "cos": np.ones_like(q), "sin": np.zeros_like(q), "width": width}
+
+
+def test_defaults_are_the_references_and_every_argument_reaches_the_decoder():
+    maps = default_case()
+    (want,) = decode_maps({k: v[0] for k, v in maps.items()})  # the reference's defaults: one grasp
+    assert (want.x, want.y) == (32, 20) and 0.2 < want.quality < 0.5
+    (got,) = decode_batch(maps)[0]
+    assert (got.x, got.y) == (32, 20) and got.width == pytest.approx(want.width, rel=1e-12)
+    device = decode_device(maps)
+    assert device["valid"].shape == (1, 1) and (int(device["x"][0, 0]), int(device["y"][0, 0])) == (32, 20)
+    rows, cols, valid = peak_positions(smooth(jnp.asarray(maps["quality"]), 2.0))  # find_peaks' defaults
+    assert valid.shape == (1, 1) and bool(valid[0, 0]) and (int(rows[0, 0]), int(cols[0, 0])) == (20, 32)
+    # decode_arrays' own defaults, in its dtype (float32) while x64 is on, as inside one's own jit
+    with jax.enable_x64(True):
+        arrays = jax.jit(decode_arrays)(maps)
+    assert arrays["valid"].shape == (1, 1) and bool(arrays["valid"][0, 0])
+    assert (int(arrays["x"][0, 0]), int(arrays["y"][0, 0])) == (32, 20)
+    assert {arrays[k].dtype for k in ("angle", "width", "quality")} == {jnp.dtype(jnp.float32)}
+    # each argument of decode_batch is the decoder's
+    assert decode_batch(maps, threshold=0.6) == [[]]
+    assert decode_batch(maps, min_distance=21) == [[]]  # 20 px from the border is now too close
+    assert [(g.x, g.y) for g in decode_batch(maps, exclude_border=False)[0]] == [(5, 5)]
+    assert len(decode_batch(maps, max_grasps=2, min_distance=5)[0]) == 2
+    (wide,) = decode_batch(maps, width_scale=2.0)[0]
+    assert wide.width == pytest.approx(decode_maps({k: v[0] for k, v in maps.items()}, width_scale=2.0)[0].width)
+    with pytest.raises(ValueError, match="precision"):
+        decode_batch(maps, precision="float16")
+
+
+def test_foreground_probability_is_stable_for_large_logits_anywhere_in_the_map():
+    """Each pixel's softmax is shifted by its own maximum: a pixel 160 below another stays finite in float32."""
+    from jaxgrasp.device_decode import foreground_probability as device_foreground
+
+    logits = np.zeros((1, 1, 2, NUM_ANGLE_CLASSES), np.float32)
+    logits[0, 0, 0] = 80.0
+    logits[0, 0, 0, 0] = 81.0
+    logits[0, 0, 1] = -80.0
+    logits[0, 0, 1, 3] = -79.0
+    got = np.asarray(device_foreground(jnp.asarray(logits)))
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got, foreground_probability(logits), rtol=1e-5)
+
+
+def class_maps():
+    """18 images, image i a block of class i + 1 (of 1..18) on a background the class head is sure of."""
+    logits = np.zeros((18, 48, 48, NUM_ANGLE_CLASSES), np.float32)
+    logits[..., 0] = 5.0
+    for i in range(18):
+        logits[i, 21:28, 21:28, i + 1] = 10.0
+    return {"angle_logits": logits, "width": np.full(logits.shape[:3], 0.1, np.float32)}
+
+
+def test_the_class_heads_angle_is_the_class_centre_the_host_gives():
+    maps = class_maps()
+    got = decode_batch(maps, min_distance=5)
+    for i, grasps in enumerate(got):
+        (want,) = decode_maps({k: v[i] for k, v in maps.items()}, min_distance=5)
+        (g,) = grasps
+        assert (g.x, g.y) == (want.x, want.y) == (24, 24)
+        # the value itself, not modulo 180 degrees: class k is -90 + 10 (k - 1) degrees, as on the host
+        assert math.degrees(g.angle) == pytest.approx(-90.0 + 10.0 * i, abs=1e-9)
+        assert g.angle == pytest.approx(want.angle, abs=1e-12)
+
+
+def test_decode_arrays_computes_in_its_dtype_with_x64_on():
+    """Inside one's own jit with x64 enabled, dtype=float32 keeps every map and result in float32."""
+    with jax.enable_x64(True):
+        regression = jax.jit(decode_arrays)(default_case())
+        classes = jax.jit(decode_arrays, static_argnames="min_distance")(class_maps(), min_distance=5)
+    for out in (regression, classes):
+        assert {out[k].dtype for k in ("angle", "width", "quality")} == {jnp.dtype(jnp.float32)}
+    assert np.degrees(np.asarray(classes["angle"][:, 0])) == pytest.approx(-90.0 + 10.0 * np.arange(18), abs=1e-4)
+
+
+def test_reported_quality_is_clipped_to_0_1_like_the_host():
+    maps = default_case()
+    maps["quality"] = maps["quality"] * 3.0  # a block of 1.5: the smoothed peak is above 1
+    (high,) = decode_batch(maps)[0]
+    assert high.quality == 1.0 == decode_maps({k: v[0] for k, v in maps.items()})[0].quality
+    maps["quality"] = maps["quality"] - 2.0  # all below 0, kept by a threshold below them
+    (low,) = decode_batch(maps, threshold=-5.0)[0]
+    assert low.quality == 0.0 == decode_maps({k: v[0] for k, v in maps.items()}, threshold=-5.0)[0].quality
