@@ -16,6 +16,10 @@ which it applies to itself anyway.
 
 Writes benchmarks/results/mutation.json (merged per module, so modules can be run apart) and prints the
 table: killed, survived (equivalent or not), timed out, no tests (a function none of the files reaches).
+
+mutmut learns which tests reach a function by recording its calls while the tests run once in one process; a
+jitted function is called only while it is traced, by the first test, so tests/conftest.py clears JAX's caches
+before each test of that run (MUTANT_UNDER_TEST=stats) and every test that reaches it is counted.
 """
 
 from __future__ import annotations
@@ -260,6 +264,9 @@ def run_module(module: str, tests: list[str], work: pathlib.Path, tree: bool, ch
                 shutil.copy2(REPO / name, copy / name)
         again = [n for n, code in exit_codes(copy, module).items()
                  if STATUS.get(code) in ("survived", "no tests", "timeout")]
+        # which tests reach which function: collected again, or mutmut keeps the earlier run's map (it adds only
+        # tests with new names) and runs a survivor against none of the tests that could now kill it
+        (copy / "mutants" / "mutmut-stats.json").unlink(missing_ok=True)
         command += again
         source = source.split("; survivors")[0]  # the latest recheck only
         source += f"; survivors, no-tests and timed-out mutants rechecked against the tests at {head()}"

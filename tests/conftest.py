@@ -29,6 +29,18 @@ def authors_weights() -> pathlib.Path:
     return WEIGHTS
 
 
+@pytest.fixture(autouse=True)
+def _retrace_for_mutation_stats():
+    """mutmut's stats run (benchmarks/mutation.py) maps each test to the functions it calls, in one process: a
+    jitted function is traced (called) by the first test only, so the tests after it would not be counted as
+    reaching it, and the mutants they kill would pass as survivors. Retracing for each test counts them."""
+    if os.environ.get("MUTANT_UNDER_TEST") == "stats":
+        import jax
+
+        jax.clear_caches()
+    yield
+
+
 # The files whose tests take minutes, longest first: run first, so that the test workers (`-n 2 --dist
 # loadfile`, the README's command) share them out and the many short files fill in around them.
 LONG_FILES = ("test_benchmarks.py", "test_faults.py", "test_distributed.py", "test_training.py", "test_pretrained.py",

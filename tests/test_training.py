@@ -172,7 +172,7 @@ MULTI_DEVICE_SCRIPT = textwrap.dedent("""
     reader = open_dataset("cornell", sys.argv[1], use_rgb=False)
     batch = next(iter(make_loader(reader, None, PipelineConfig.from_train(config), train=True)))
     model = models.build(config.network)
-    variables = jax.device_get(models.init_variables(model, jax.random.key(0)))  # host copy: steps donate
+    variables = jax.device_get(models.random_variables(model, 0))  # host copy (steps donate); nothing to compile
     if sys.argv[2] == "float64":  # the same step in float64 (JAX_ENABLE_X64): rounding can no longer hide a gap
         wide = lambda a: np.asarray(a, np.float64) if np.asarray(a).dtype == np.float32 else a
         variables, batch = jax.tree.map(wide, variables), {k: wide(v) for k, v in batch.items()}

@@ -3,14 +3,28 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import pathlib
 import struct
+import sys
 import uuid
 
 # GG-CNN's TensorBoard tags, so existing dashboards read our runs.
 TB_TAGS = {"train_loss": "loss/train_loss", "val_loss": "loss/val_loss", "val_accuracy": "loss/IOU"}
+
+
+def tensorboardx(module: str = "tensorboardX"):
+    """Import tensorboardX (or one of its modules) without torch: its package imports torch when installed,
+    only to accept torch tensors, and that costs every training command 1.5 s of start-up."""
+    if "torch" in sys.modules or "tensorboardX" in sys.modules:
+        return importlib.import_module(module)
+    sys.modules["torch"] = None  # `import torch` raises ImportError: tensorboardX takes numpy arrays only
+    try:
+        return importlib.import_module(module)
+    finally:
+        del sys.modules["torch"]
 
 
 class MetricsLog:
@@ -44,7 +58,7 @@ class MetricsLog:
     @property
     def tensorboard(self):
         if self._tb is None:
-            from tensorboardX import SummaryWriter  # light; keeps tensorboardX out of library imports
+            SummaryWriter = tensorboardx().SummaryWriter  # here: keeps tensorboardX out of library imports
 
             # a unique name: a run resumed within the same second must not overwrite the killed run's file;
             # flush_secs=1: tensorboardX's writer thread otherwise holds events up to 120 s (lost on kill -9)
@@ -78,7 +92,7 @@ class MetricsLog:
 
 def read_events(path: str | os.PathLike) -> list:
     """The Event protos of a TensorBoard event file (TFRecord framing; a record cut short by a kill ends it)."""
-    from tensorboardX.proto import event_pb2
+    event_pb2 = tensorboardx("tensorboardX.proto.event_pb2")
 
     data = pathlib.Path(path).read_bytes()
     events, at = [], 0
@@ -96,7 +110,7 @@ def read_events(path: str | os.PathLike) -> list:
 
 def trim_events(path: str | os.PathLike, last_step: int) -> int:
     """Rewrite an event file without the summaries of steps after `last_step` (atomically); how many went."""
-    from tensorboardX.record_writer import RecordWriter
+    RecordWriter = tensorboardx("tensorboardX.record_writer").RecordWriter
 
     events = read_events(path)
     keep = [e for e in events if not e.HasField("summary") or e.step <= last_step]
