@@ -191,7 +191,7 @@ def test_a_camera_that_stops_sending_is_a_timeout_then_an_exit_or_a_wait(tmp_pat
     frames = camera_frames(1)[0]
     detector = _prewarmed(GraspDetector.from_export(tiny_export(), **ALL_PEAKS), frames)
     camera = SoftwareCamera(frames, K, depth_scale=SCALE, fps=20).start()
-    read, forward, calls, second = camera.read, detector.predict, [0], threading.Event()
+    read, forward, calls, second, raised = camera.read, detector.predict, [0], threading.Event(), [0]
 
     def predict(x):  # the camera stalls once the loop is on its second frame, for 2 s
         calls[0] += 1
@@ -202,6 +202,7 @@ def test_a_camera_that_stops_sending_is_a_timeout_then_an_exit_or_a_wait(tmp_pat
     def stalling_read():  # until the loop has said it waits (on_timeout=exit: for good)
         if second.is_set() and not waited.is_set():
             time.sleep(0.1)
+            raised[0] += 1
             raise RuntimeError("Frame didn't arrive within 100")
         return read()
 
@@ -217,19 +218,21 @@ def test_a_camera_that_stops_sending_is_a_timeout_then_an_exit_or_a_wait(tmp_pat
 
     done = []  # the loop in a thread of its own: a loop that never ends fails here instead of hanging the suite
     loop = threading.Thread(target=lambda: done.append(run(
-        LiveConfig(camera="software", frames=4, frame_timeout=0.5, on_timeout=policy), detector, camera,
+        LiveConfig(camera="software", frames=6, frame_timeout=0.5, on_timeout=policy), detector, camera,
         show=False, out=tmp_path, log=log)), daemon=True)
     loop.start()
     loop.join(120)
     assert done, f"the loop did not end within 120 s: {lines}"
     result = done[0]
-    assert camera.device is None and result["read_errors"] >= 3, lines
+    # every failed read counted (how many fit in the stall depends on the machine's load: at least one)
+    assert camera.device is None and result["read_errors"] == raised[0] >= 1, lines
     assert [line for line in lines if "camera read failed" in line] == [
         "live: camera read failed (1 so far), retrying: RuntimeError: Frame didn't arrive within 100"]
     silent = [line for line in lines if line.startswith("live: no frame from librealsense software device")]
     if policy == "exit":
-        assert result["stopped"] == "camera silent" and result["frames"] in (2, 3)  # 3: one read before the stall
+        # 3 or 4: the frame waiting in the slot and a read already under way when the stall began
+        assert result["stopped"] == "camera silent" and result["frames"] in (2, 3, 4)
         assert len(silent) == 1 and silent[0].endswith("; stopping (--on-timeout exit)")
     else:
-        assert result["stopped"] == "frame limit" and result["frames"] == 4
+        assert result["stopped"] == "frame limit" and result["frames"] == 6
         assert silent and all(line.endswith("; waiting (--on-timeout wait)") for line in silent), lines
