@@ -3,7 +3,8 @@
     python benchmarks/layer_choices.py               # 128 px train step, batch 8, 1 and 2 host devices;
                                                      # batch-1 forward at 224 and 300 px
     python benchmarks/layer_choices.py --size 300
-    python benchmarks/layer_choices.py --quick       # 48 px, batch 2, 1 device, 2 repeats: a smoke run
+    python benchmarks/layer_choices.py --quick       # 48 px, batch 2, 1 device, 2 repeats, each choice in one
+                                                     # place (pooling: train step; spatial conv: forward): a smoke run
 
 - max pooling: `jaxgrasp.models.layers.max_pool_2x2`, a max over a reshape, against flax's `nn.max_pool`
   (XLA's CPU backend differentiates a reduce_window max through four index arrays per pooling);
@@ -31,6 +32,8 @@ from _common import environment, finish, interleaved, print_environment, stats_m
 from jaxgrasp import runtime  # noqa: E402
 
 CHOICES = {"pooling": "nn.max_pool", "spatial conv": "XLA conv"}
+# --quick times each choice where it mattered most when measured, so that the smoke run compiles 4 networks, not 6
+QUICK_PLACES = {"pooling": "train", "spatial conv": "forward"}
 
 
 def reduce_window_pool(x):
@@ -62,7 +65,8 @@ def _versions(choice: str) -> dict:
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="48 px, batch 2, 1 device, 2 repeats")
+    parser.add_argument("--quick", action="store_true",
+                        help="48 px, batch 2, 1 device, 2 repeats; pooling in the train step, spatial conv forward")
     parser.add_argument("--size", type=int, default=128, help="train step input size (default 128)")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--forward-sizes", type=int, nargs="*", default=[224, 300], help="batch-1 forward sizes")
@@ -122,14 +126,16 @@ def main(argv=None) -> dict:
         jax.block_until_ready(forward(variables, x))
         return lambda f=forward, v=variables, x=x: jax.block_until_ready(f(v, x))
 
+    meshes = [n for n in ((1,) if quick else (1, 2)) if n <= len(jax.devices()) and batch % n == 0]
     for choice in CHOICES:
-        for devices in [n for n in ((1,) if quick else (1, 2)) if n <= len(jax.devices()) and batch % n == 0]:
+        places = {QUICK_PLACES[choice]} if quick else {"train", "forward"}
+        for devices in meshes if "train" in places else []:
             fns = {name: compiled(("train", devices), swap, lambda d=devices: train_fn(d))
                    for name, swap in _versions(choice).items()}
             st = {k: stats_ms(v) for k, v in interleaved(fns, repeats).items()}
             report({"choice": choice, "what": f"train step, {size} px, batch {batch}, {devices} device(s)",
                     "devices": devices, "stats": st})
-        for fsize in forward_sizes:
+        for fsize in forward_sizes if "forward" in places else []:
             x = np.asarray(synthetic_batch(1, fsize)["image"])
             fns = {name: compiled(("forward", fsize), swap, lambda x=x: forward_fn(x))
                    for name, swap in _versions(choice).items()}

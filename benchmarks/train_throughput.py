@@ -1,7 +1,7 @@
 """Training throughput: the jit train step against the torch mirror's, and the grain input pipeline.
 
     python benchmarks/train_throughput.py            # the full run (several rows of 6 implementations: tens of minutes)
-    python benchmarks/train_throughput.py --quick    # tiny sizes, 2 steps: a smoke run
+    python benchmarks/train_throughput.py --quick    # tiny sizes, 2 steps, only `fit`'s mesh: a smoke run
 
 Measures images per second of
 
@@ -57,14 +57,15 @@ class Settings:
     pipeline_batch: int = 8
     pipeline_batches: int = 12  # timed batches per worker count, after the first
     synthetic_count: int = 300  # TrainConfig's default data set (generated once into the cache)
+    other_meshes: bool = True  # also 'jax-1-device' / 'jax-2-devices' where `fit` would choose the other
 
 
 QUICK = Settings(network="squeezenet", sizes=(48,), batches=(2,), repeats=2, warmup=1, workers=(0, 1, 2),
-                 pipeline_sizes=(48,), pipeline_batch=2, pipeline_batches=2, synthetic_count=8)
+                 pipeline_sizes=(48,), pipeline_batch=2, pipeline_batches=2, synthetic_count=8, other_meshes=False)
 
 
 # ------------------------------------------------------------------------------------------ train steps
-def train_timers(network: str | None, batch: int, size: int) -> tuple[dict, float, int]:
+def train_timers(network: str | None, batch: int, size: int, other_meshes: bool = True) -> tuple[dict, float, int]:
     """Blocking one-step calls ('jax' on the mesh `fit` would choose, 'jax-1-device' and 'jax-2-devices' where
     they differ from it, 'torch-nchw', 'torch-channels_last'), the JAX step's compile seconds and the
     devices 'jax' splits the batch over."""
@@ -79,7 +80,7 @@ def train_timers(network: str | None, batch: int, size: int) -> tuple[dict, floa
     data = synthetic_batch(batch, size)
     n_dev = devices_for_batch(batch, len(jax.devices()))
     meshes = [("jax", n_dev)] + [(f"jax-{n}-device{'s' if n > 1 else ''}", n) for n in (1, 2)
-                                  if n != n_dev and n <= len(jax.devices()) and batch % n == 0]
+                                  if other_meshes and n != n_dev and n <= len(jax.devices()) and batch % n == 0]
     jax_fns, compile_s = {}, None
     for name, n in meshes:
         run, seconds, _ = jax_step(model, loss, data, make_mesh(n), variables)
@@ -96,7 +97,7 @@ def measure_config(s: Settings, size: int, batch: int) -> dict:
     """One (size, batch) row, measured in this process; also its peak resident memory."""
     import resource
 
-    fns, compile_s, n_dev = train_timers(s.network, batch, size)
+    fns, compile_s, n_dev = train_timers(s.network, batch, size, s.other_meshes)
     st = {k: stats_ms(v) for k, v in interleaved(fns, s.repeats, s.warmup).items()}
     return {"network": s.network or "recipe", "size": size, "batch": batch, "compile_s": compile_s, "stats": st,
             "jax_devices": n_dev, "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}

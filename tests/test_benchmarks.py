@@ -105,13 +105,13 @@ def test_train_throughput_quick(tmp_path):
     assert r["benchmark"] == "train_throughput" and ENV_KEYS <= set(r["environment"])
     (row,) = r["train_step"]
     # The script starts one XLA host device per core: 'jax' splits the batch of 2 over them (48 px: `fit`'s
-    # rule splits), the extra row runs the same step on one device, and on 2 cores the same step runs in 2
+    # rule splits; --quick leaves out the same step on one device), and on 2 cores the same step runs in 2
     # processes of one core each, JAX (jax.distributed) and torch DDP (all absent on a 1-core machine).
     cores = len(os.sched_getaffinity(0))
-    several = {"jax-1-device", "jax-2-processes", "torch-ddp-2-processes"} if cores == 2 else set()
+    several = {"jax-2-processes", "torch-ddp-2-processes"} if cores == 2 else set()
     assert row["jax_devices"] == min(2, cores) and row["network"] == "squeezenet"
     assert (row["size"], row["batch"]) == (48, 2)
-    assert IMPLS | several <= set(row["stats"]) and set(row["images_per_s"]) == set(row["stats"])
+    assert set(row["stats"]) == IMPLS | several | {"torch-channels_last-bf16"} == set(row["images_per_s"])
     assert row["compile_s"] > 0
     _check_step_figures(row)
     ips = row["images_per_s"]
@@ -154,8 +154,8 @@ def test_gpu_quick(tmp_path):
 
 
 def test_layer_choices_quick(tmp_path):
-    """benchmarks/layer_choices.py: each layer against the version it replaced, in the train step and the
-    batch-1 forward; the printed speed-up is the quotient of the medians."""
+    """benchmarks/layer_choices.py: each layer against the version it replaced (--quick: pooling in the train
+    step, the spatial conv in the batch-1 forward); the printed speed-up is the quotient of the medians."""
     out = tmp_path / "layer_choices.json"
     proc = subprocess.run([sys.executable, str(BENCH / "layer_choices.py"), "--quick", "--out", str(out)],
                           env=dict(os.environ), capture_output=True, text=True, timeout=600)
@@ -163,8 +163,7 @@ def test_layer_choices_quick(tmp_path):
     r = json.loads(out.read_text())
     assert r["benchmark"] == "layer_choices" and ENV_KEYS - {"torch_threads"} <= set(r["environment"])
     assert [(row["choice"], row["what"]) for row in r["rows"]] == [
-        ("pooling", "train step, 48 px, batch 2, 1 device(s)"), ("pooling", "forward, 48 px, batch 1"),
-        ("spatial conv", "train step, 48 px, batch 2, 1 device(s)"), ("spatial conv", "forward, 48 px, batch 1")]
+        ("pooling", "train step, 48 px, batch 2, 1 device(s)"), ("spatial conv", "forward, 48 px, batch 1")]
     for row in r["rows"]:
         other = {"pooling": "nn.max_pool", "spatial conv": "XLA conv"}[row["choice"]]
         assert list(row["stats"]) == ["the network's", other]
