@@ -173,6 +173,21 @@ EQUIVALENT: dict[str, str] = {
     "jaxgrasp.frames.x_read_depth_file__mutmut_32": "np.load's allow_pickle defaults to False",
     **{f"jaxgrasp.frames.xǁInputSpecǁfrom_dict__mutmut_{i}": "InputSpec.__post_init__ makes the channels a tuple "
        "itself" for i in (9, 13, 14)},
+    "jaxgrasp.device_decode.x__window_max__mutmut_25": "the window 2d + 1 is odd and 2 * span even: `<=` and `<` "
+                                                       "stop the doubling at the same span",
+    **{f"jaxgrasp.device_decode.x__window_max__mutmut_{i}": "lax.slice_in_dim's start None is 0"
+       for i in (34, 59)},
+    **{f"jaxgrasp.device_decode.x__window_max__mutmut_{i}": "lax.slice_in_dim's limit None is the end, which the "
+       "slice already ends at (each doubling shortens `cur` by its span)" for i in (44, 69)},
+    "jaxgrasp.device_decode.x_decode_device__mutmut_34": "decode_arrays' own default dtype is float32",
+    "jaxgrasp.device_decode.x_decode_device__mutmut_39": "dtype None is the default float, float64 inside the "
+                                                         "enable_x64(True) around it",
+    **{f"jaxgrasp.device_decode.x_find_peaks__mutmut_{i}": "-inf in another float dtype: the scores it pads are "
+       "whole numbers below 2^25 or -inf, exact in float32 and float64 alike" for i in (21, 23)},
+    **{f"jaxgrasp.device_decode.x_find_peaks__mutmut_{i}": "2^24 is exact in every float dtype and scaling by a "
+       "power of two rounds nothing: the keys are the same numbers" for i in (29, 31)},
+    "jaxgrasp.device_decode.x_find_peaks__mutmut_62": "with min_distance 0 the border band is empty: every pixel "
+                                                      "is inside",
 }
 
 

@@ -411,3 +411,50 @@ def test_reported_quality_is_clipped_to_0_1_like_the_host():
     maps["quality"] = maps["quality"] - 2.0  # all below 0, kept by a threshold below them
     (low,) = decode_batch(maps, threshold=-5.0)[0]
     assert low.quality == 0.0 == decode_maps({k: v[0] for k, v in maps.items()}, threshold=-5.0)[0].quality
+
+
+def test_the_border_band_is_min_distance_wide_on_every_side_from_one_pixel():
+    """A peak d px from an edge is inside, d - 1 px is not (the last row and column count: h - 1 - d is
+    inside, h - d is not); d = 1 excludes the outermost ring, like the host."""
+    for d in (1, 4):
+        for r, c, inside in ((d, d, True), (d - 1, 30, False), (30, d - 1, False), (59 - d, 30, True),
+                             (60 - d, 30, False), (30, 59 - d, True), (30, 60 - d, False)):
+            q = np.zeros((60, 60))
+            q[r, c] = 1.0
+            want = [(r, c)] if inside else []
+            assert peaks_of(q, 1, min_distance=d) == want == [tuple(p) for p in host_peaks(q, 1, min_distance=d)], \
+                (d, r, c)
+
+
+def test_keys_round_to_the_tie_quantum_not_finer():
+    """Two peaks within one tie quantum (2^-24) of each other tie, so the first in row-major order wins,
+    although the later one is higher by 0.3 of a quantum (a finer key would pick it): float64, as the host."""
+    from jaxgrasp.decode import TIE_QUANTUM
+
+    q = np.zeros((1, 40, 40))
+    q[0, 8, 8], q[0, 30, 30] = 0.5 + 0.1 * TIE_QUANTUM, 0.5 + 0.4 * TIE_QUANTUM
+    with jax.enable_x64(True):
+        rows, cols, valid = peak_positions(jnp.asarray(q), 1, min_distance=2)
+    assert (int(rows[0, 0]), int(cols[0, 0]), bool(valid[0, 0])) == (8, 8, True)
+    assert [tuple(p) for p in host_peaks(q[0], 1, min_distance=2)] == [(8, 8)]
+
+
+def test_float32_decoding_stays_float32_with_x64_on():
+    """With x64 switched on around it, precision='float32' still decodes in float32 (its outputs' dtype), and
+    compares with float32's 0.2 as it does with x64 off: a peak of exactly float32(0.2) is not above it in
+    either (float64's 0.2 is below float32(0.2), so a float64 threshold would keep it)."""
+    maps = default_case()
+    q = np.zeros((1, 40, 40), np.float32)
+    q[0, 20, 20] = np.float32(0.2)
+    _, _, x64_off = peak_positions(jnp.asarray(q), 1, min_distance=2)
+    with jax.enable_x64(True):
+        out = decode_device(maps, precision="float32")
+        _, _, x64_on = peak_positions(jnp.asarray(q), 1, min_distance=2)
+        _, _, lower = peak_positions(jnp.asarray(q), 1, min_distance=2, threshold=0.19)
+    assert {out[k].dtype for k in ("angle", "width", "quality")} == {jnp.dtype(jnp.float32)}
+    assert not bool(x64_off[0, 0]) and not bool(x64_on[0, 0]) and bool(lower[0, 0])
+
+
+def test_a_bad_max_grasps_says_which_argument():
+    with pytest.raises(ValueError, match="max_grasps must be >= 1, got 0"):
+        peak_positions(jnp.zeros((1, 16, 16)), 0)
