@@ -188,6 +188,17 @@ EQUIVALENT: dict[str, str] = {
        "power of two rounds nothing: the keys are the same numbers" for i in (29, 31)},
     "jaxgrasp.device_decode.x_find_peaks__mutmut_62": "with min_distance 0 the border band is empty: every pixel "
                                                       "is inside",
+    "jaxgrasp.device_decode.x__smooth_at__mutmut_16": "one more offset makes a patch row and column that neither "
+                                                      "pass reads (they read r + o for |o| <= r)",
+    **{f"jaxgrasp.device_decode.x__smooth_at__mutmut_{i}": "JAX's gather clamps an index past the end to the last "
+       "row or column, as the upper clip does (the lower clip, which negative indices need, is kept)"
+       for i in (20, 23, 26, 31, 34, 37)},
+    **{f"jaxgrasp.device_decode.x__smooth_at__mutmut_{i}": "the offsets reversed: _symmetric_sum adds take(-j) + "
+       "take(j) with one weight, and a float sum of two terms is the same either way round" for i in (24, 35, 51, 59)},
+    **{f"jaxgrasp.device_decode.x_gaussian_kernel__mutmut_{i}": "integer offsets: their squares are exact and the "
+       "product with the float64 factor is float64 as before" for i in (10, 13)},
+    **{f"jaxgrasp.device_decode.x_decode_arrays__mutmut_{i}": "a Python float becomes a weakly typed scalar, "
+       "which takes the width map's dtype in the product as the cast did" for i in (86, 88)},
 }
 
 

@@ -442,7 +442,8 @@ def test_keys_round_to_the_tie_quantum_not_finer():
 def test_float32_decoding_stays_float32_with_x64_on():
     """With x64 switched on around it, precision='float32' still decodes in float32 (its outputs' dtype), and
     compares with float32's 0.2 as it does with x64 off: a peak of exactly float32(0.2) is not above it in
-    either (float64's 0.2 is below float32(0.2), so a float64 threshold would keep it)."""
+    either (float64's 0.2 is below float32(0.2), so a float64 threshold would keep it), whether the threshold
+    comes as a Python float or as numpy's float64 (which, unlike a Python float, would not yield to float32)."""
     maps = default_case()
     q = np.zeros((1, 40, 40), np.float32)
     q[0, 20, 20] = np.float32(0.2)
@@ -450,9 +451,11 @@ def test_float32_decoding_stays_float32_with_x64_on():
     with jax.enable_x64(True):
         out = decode_device(maps, precision="float32")
         _, _, x64_on = peak_positions(jnp.asarray(q), 1, min_distance=2)
+        _, _, numpy_threshold = peak_positions(jnp.asarray(q), 1, min_distance=2, threshold=np.float64(0.2))
         _, _, lower = peak_positions(jnp.asarray(q), 1, min_distance=2, threshold=0.19)
     assert {out[k].dtype for k in ("angle", "width", "quality")} == {jnp.dtype(jnp.float32)}
-    assert not bool(x64_off[0, 0]) and not bool(x64_on[0, 0]) and bool(lower[0, 0])
+    assert not bool(x64_off[0, 0]) and not bool(x64_on[0, 0]) and not bool(numpy_threshold[0, 0])
+    assert bool(lower[0, 0])
 
 
 def test_a_bad_max_grasps_says_which_argument():
