@@ -42,7 +42,7 @@ def member_argv(seed: int, split_file: pathlib.Path, work: pathlib.Path, data: s
             f"seed{seed}.ckpt", "--keep-best", "1", "--resume-or-start", "--no-progress", *(QUICK if quick else [])]
 
 
-def ensure_split(path: pathlib.Path, data: str, quick: bool, say=print) -> None:
+def ensure_split(path: pathlib.Path, data: str, quick: bool, seed: int = 1, say=print) -> None:
     """The split, made once; `quick` keeps the first QUICK_CROPS crops of each part (a path check, not a figure)."""
     if path.exists():
         return
@@ -50,7 +50,7 @@ def ensure_split(path: pathlib.Path, data: str, quick: bool, say=print) -> None:
     from jaxgrasp.data.splits import make_split
 
     reader = open_dataset("cornell-crops", data, use_depth=False, use_rgb=True)
-    split = make_split(reader, kind="object", fractions={"train": 0.7, "val": 0.15, "test": 0.15}, seed=1,
+    split = make_split(reader, kind="object", fractions={"train": 0.7, "val": 0.15, "test": 0.15}, seed=seed,
                        dataset="cornell-crops")
     path.parent.mkdir(parents=True, exist_ok=True)
     split.save(path)
@@ -60,7 +60,7 @@ def ensure_split(path: pathlib.Path, data: str, quick: bool, say=print) -> None:
         stored["counts"] = {k: len(v) for k, v in stored["splits"].items()}
         path.write_text(json.dumps(stored, indent=1))
     counts = json.loads(path.read_text())["counts"]
-    say(f"split by source photograph (seed 1): {', '.join(f'{k} {v}' for k, v in counts.items())} -> {path}")
+    say(f"split by source photograph (seed {seed}): {', '.join(f'{k} {v}' for k, v in counts.items())} -> {path}")
 
 
 def ensure_member(seed: int, split_file: pathlib.Path, work: pathlib.Path, data: str, quick: bool,
@@ -132,6 +132,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--dataset-path", default=DATA, help="the crop set (default %(default)s)")
     parser.add_argument("--out", default=OUT, help="results folder (default %(default)s)")
     parser.add_argument("--work", default=WORK, help="checkpoints folder (default %(default)s)")
+    parser.add_argument("--split-seed", type=int, default=1,
+                        help="seed of the by-source split made in <out>/split.json when absent (default 1)")
     parser.add_argument("--quick", action="store_true", help="a tiny budget: the whole path, not a figure")
     args = parser.parse_args(argv)
     out, work = pathlib.Path(args.out).absolute(), pathlib.Path(args.work).absolute()
@@ -140,7 +142,7 @@ def main(argv=None) -> dict:
     from jaxgrasp.ensemble import join_checkpoints
 
     split_file = out / "split.json"
-    ensure_split(split_file, args.dataset_path, args.quick)
+    ensure_split(split_file, args.dataset_path, args.quick, args.split_seed)
     members = [ensure_member(s, split_file, work, args.dataset_path, args.quick) for s in args.seeds]
     joined = join_checkpoints([m["checkpoint"] for m in members], work / f"x{len(members)}.ckpt", overwrite=True).out
     print(f"joined {len(members)} members -> {relative(joined)}")
