@@ -4,7 +4,8 @@
                                                      # batch-1 forward at 224 and 300 px
     python benchmarks/layer_choices.py --size 300
     python benchmarks/layer_choices.py --quick       # 48 px, batch 2, 1 device, 2 repeats, each choice in one
-                                                     # place (pooling: train step; spatial conv: forward): a smoke run
+                                                     # place (pooling: squeezenet's train step; spatial conv: the
+                                                     # forward): a smoke run
 
 - max pooling: `jaxgrasp.models.layers.max_pool_2x2`, a max over a reshape, against flax's `nn.max_pool`
   (XLA's CPU backend differentiates a reduce_window max through four index arrays per pooling);
@@ -34,6 +35,8 @@ from jaxgrasp import runtime  # noqa: E402
 CHOICES = {"pooling": "nn.max_pool", "spatial conv": "XLA conv"}
 # --quick times each choice where it mattered most when measured, so that the smoke run compiles 4 networks, not 6
 QUICK_PLACES = {"pooling": "train", "spatial conv": "forward"}
+# --quick trains squeezenet: the recipe's pooling without CBAM and ASPP, whose train steps compile in 6 s, not 18
+QUICK_TRAIN_NETWORK = "squeezenet"
 
 
 def reduce_window_pool(x):
@@ -66,7 +69,8 @@ def _versions(choice: str) -> dict:
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true",
-                        help="48 px, batch 2, 1 device, 2 repeats; pooling in the train step, spatial conv forward")
+                        help="48 px, batch 2, 1 device, 2 repeats; pooling in squeezenet's train step, spatial "
+                             "conv in the forward")
     parser.add_argument("--size", type=int, default=128, help="train step input size (default 128)")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--forward-sizes", type=int, nargs="*", default=[224, 300], help="batch-1 forward sizes")
@@ -83,6 +87,7 @@ def main(argv=None) -> dict:
 
     quick = args.quick
     size, batch, repeats = (48, 2, 2) if quick else (args.size, args.batch, args.repeats)
+    train_network = QUICK_TRAIN_NETWORK if quick else None  # None: the recipe's
     forward_sizes = [48] if quick else args.forward_sizes
     env = environment(runtime.allocator_description())
     print_environment(env)
@@ -114,7 +119,7 @@ def main(argv=None) -> dict:
         return fn
 
     def train_fn(devices):
-        model, loss, _ = recipe_model()
+        model, loss, _ = recipe_model(train_network)
         run, _, _ = jax_step(model, loss, data, make_mesh(devices), models.random_variables(model, 0))
         run()
         return run
@@ -133,8 +138,8 @@ def main(argv=None) -> dict:
             fns = {name: compiled(("train", devices), swap, lambda d=devices: train_fn(d))
                    for name, swap in _versions(choice).items()}
             st = {k: stats_ms(v) for k, v in interleaved(fns, repeats).items()}
-            report({"choice": choice, "what": f"train step, {size} px, batch {batch}, {devices} device(s)",
-                    "devices": devices, "stats": st})
+            report({"choice": choice, "what": f"train step, {size} px, batch {batch}, {devices} device(s)"
+                    + (f", {train_network}" if train_network else ""), "devices": devices, "stats": st})
         for fsize in forward_sizes if "forward" in places else []:
             x = np.asarray(synthetic_batch(1, fsize)["image"])
             fns = {name: compiled(("forward", fsize), swap, lambda x=x: forward_fn(x))

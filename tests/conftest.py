@@ -43,9 +43,11 @@ def _retrace_for_mutation_stats():
 
 # The files whose tests take minutes, longest first: run first, so that the test workers (`-n 2 --dist
 # loadfile`, the README's command) share them out and the many short files fill in around them.
-LONG_FILES = ("test_benchmarks.py", "test_faults.py", "test_distributed.py", "test_training.py", "test_pretrained.py",
-              "test_docs.py", "test_paper.py", "test_models.py", "test_finetune.py", "test_ensemble.py",
-              "test_learning_curve.py", "test_pretrained_exports.py", "test_torch_conversion.py")
+LONG_FILES = ("test_benchmarks.py", "test_faults.py", "test_pretrained.py", "test_training.py", "test_distributed.py",
+              "test_models.py", "test_ensemble.py", "test_paper.py", "test_docs.py", "test_finetune.py",
+              "test_torch_conversion.py", "test_pretrained_exports.py", "test_learning_curve.py",
+              "test_device_decode.py", "test_detect.py", "test_export.py", "test_transfer.py",
+              "test_evaluate_outputs.py", "test_pipeline.py")  # then the files of seconds: a short tail
 
 
 def pytest_collection_modifyitems(config, items):

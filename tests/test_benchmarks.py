@@ -163,7 +163,7 @@ def test_layer_choices_quick(tmp_path):
     r = json.loads(out.read_text())
     assert r["benchmark"] == "layer_choices" and ENV_KEYS - {"torch_threads"} <= set(r["environment"])
     assert [(row["choice"], row["what"]) for row in r["rows"]] == [
-        ("pooling", "train step, 48 px, batch 2, 1 device(s)"), ("spatial conv", "forward, 48 px, batch 1")]
+        ("pooling", "train step, 48 px, batch 2, 1 device(s), squeezenet"), ("spatial conv", "forward, 48 px, batch 1")]
     for row in r["rows"]:
         other = {"pooling": "nn.max_pool", "spatial conv": "XLA conv"}[row["choice"]]
         assert list(row["stats"]) == ["the network's", other]
