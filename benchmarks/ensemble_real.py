@@ -3,9 +3,9 @@ with several seeds, joins them (`train.ensemble`), fits the quality calibration 
 
 Protocol (fixed before any member trained):
 - A by-source split of its own, written before training (`docs/results/real/ensemble/split.json`:
-  train/val/test 0.7/0.15/0.15 of the crop set's source photographs, split seed 1). Table 2's split
-  (docs/results/real/split.json) had been read on test many times, and the per-image test records of its runs
-  are what suggested an ensemble, so its test could no longer judge one.
+  train/val/test 0.7/0.15/0.15 of the crop set's source photographs, split seed 1; `--split-seed` for
+  another). Table 2's split (docs/results/real/split.json) had been read on test many times, and the
+  per-image test records of its runs are what suggested an ensemble, so its test could no longer judge one.
 - Members: `train.pretrain --recipe cornell-crops --seed S` (cbam-aspp-squeezenet, 18,880 samples each), each
   checkpoint chosen on val. The ensemble averages their maps (`jaxgrasp.models.ensemble`).
 - Calibration (`jaxgrasp.calibration`): the isotonic map of the ensemble's top-1 quality, fitted on val (plain
@@ -45,6 +45,10 @@ def member_argv(seed: int, split_file: pathlib.Path, work: pathlib.Path, data: s
 def ensure_split(path: pathlib.Path, data: str, quick: bool, seed: int = 1, say=print) -> None:
     """The split, made once; `quick` keeps the first QUICK_CROPS crops of each part (a path check, not a figure)."""
     if path.exists():
+        made_with = json.loads(path.read_text()).get("seed")
+        if made_with != seed:
+            raise SystemExit(f"{path} was made with split seed {made_with}, not {seed}: pass --split-seed "
+                             f"{made_with} or another --out")
         return
     from jaxgrasp.data import open_dataset
     from jaxgrasp.data.splits import make_split
