@@ -99,7 +99,9 @@ def scored(ckpt, split: str, split_file: pathlib.Path, flip: bool) -> dict:
                             say=_quiet)
     keys = ("val_accuracy", "val_top5_accuracy", "val_top1_angle_ok", "val_top1_place_ok", "val_images")
     return {**{k.removeprefix("val_"): m[k] for k in keys if k in m}, "seconds": time.perf_counter() - t0,
-            "per_image_top1": [bool(v) for v in m["per_image_top1"]], "per_image_quality": m["per_image_quality"]}
+            "accuracy_interval": m["val_accuracy_interval"], "interval_groups": m["val_interval_groups"],
+            "per_image_top1": [bool(v) for v in m["per_image_top1"]], "per_image_quality": m["per_image_quality"],
+            "per_image_name": m["per_image_name"]}
 
 
 def _found(record: dict):
@@ -110,18 +112,22 @@ def _found(record: dict):
 
 
 def table(result: dict) -> str:
-    lines = ["| model | decoding | val top-1 | test top-1 | test top-5 | angle right | place right |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| model | decoding | val top-1 | test top-1 | test 95% interval (by photograph) | test top-5 | "
+             "angle right | place right |", "|---|---|---|---|---|---|---|---|"]
+
+    def cells(t: dict) -> str:
+        low, high = t["accuracy_interval"]
+        return (f"{low:.1%}-{high:.1%} | {t['top5_accuracy']:.1%} | {t['top1_angle_ok']:.1%} | "
+                f"{t['top1_place_ok']:.1%} |")
+
     for m in result["members"]:
         t = result["test"][f"seed{m['seed']}"]
         lines.append(f"| member seed {m['seed']} (epoch {m['best_epoch']}) | plain | {m['val_top1']:.1%} | "
-                     f"{t['accuracy']:.1%} | {t['top5_accuracy']:.1%} | {t['top1_angle_ok']:.1%} | "
-                     f"{t['top1_place_ok']:.1%} |")
+                     f"{t['accuracy']:.1%} | {cells(t)}")
     for kind, label in (("plain", "plain"), ("flip_average", "--flip-average")):
         v, t = result["val"][kind], result["test"][f"ensemble_{kind}"]
         lines.append(f"| **ensemble of {len(result['members'])}** | {label} | {v['accuracy']:.1%} | "
-                     f"**{t['accuracy']:.1%}** | {t['top5_accuracy']:.1%} | {t['top1_angle_ok']:.1%} | "
-                     f"{t['top1_place_ok']:.1%} |")
+                     f"**{t['accuracy']:.1%}** | {cells(t)}")
     lines += ["", "| decoding | test ECE raw | test ECE calibrated (map fitted on val) |", "|---|---|---|"]
     for kind in ("plain", "flip_average"):
         c = result["calibration"][kind]

@@ -182,8 +182,8 @@ def test_the_shipped_ensemble_is_the_one_its_run_measured():
     from jaxgrasp import pretrained
 
     entry = pretrained.get("cbam-aspp-squeezenet-x3-cornell-rgb")
-    run = json.loads((pathlib.Path(__file__).resolve().parents[1] / "docs/results/real/ensemble/result.json")
-                     .read_text())
+    root = pathlib.Path(__file__).resolve().parents[1]
+    run = json.loads((root / "docs/results/real/ensemble/result.json").read_text())
     assert entry.network["options"]["members"] == len(run["members"]) == entry.accuracy["members"] == 3
     test = run["test"]
     assert entry.accuracy["test_top1"] == pytest.approx(test["ensemble_plain"]["accuracy"], abs=5e-4)
@@ -193,3 +193,10 @@ def test_the_shipped_ensemble_is_the_one_its_run_measured():
         [test[f"seed{m['seed']}"]["accuracy"] for m in run["members"]], abs=5e-4)
     assert entry.accuracy["val_top1"] == pytest.approx(run["val"]["plain"]["accuracy"], abs=5e-4)
     assert test["ensemble_plain"]["accuracy"] > max(test[f"seed{m['seed']}"]["accuracy"] for m in run["members"])
+    # its interval: the photographs of the split's test part drawn again (scored in the reader's sorted order)
+    from jaxgrasp.training.intervals import bootstrap_interval
+
+    split = json.loads((root / "docs/results/real/ensemble/split.json").read_text())
+    photographs = [name.split("_")[0] for name in sorted(split["splits"]["test"])]
+    assert entry.accuracy["test_top1_interval_95"] == pytest.approx(
+        bootstrap_interval(test["ensemble_plain"]["per_image_top1"], photographs), abs=5e-4)

@@ -160,7 +160,10 @@ MODELS: dict[str, PretrainedModel] = {m.name: m for m in (
                  "crops of 88 sources), joined by python -m train.ensemble (the members' maps averaged); scored "
                  "once on the split's test part (356 crops of 89 other sources), decoded on the grasp probability "
                  "(python -m benchmarks.ensemble_real)",
-        accuracy={"test_top1": 0.896, "test_top5": 0.924, "test_top1_angle_ok": 0.992, "test_top1_place_ok": 0.921,
+        # test_top1_interval_95: a bootstrap over the 89 test photographs (jaxgrasp.training.intervals); the same
+        # recipe with 4 seeds on another split scored 0.840 (docs/real-crops.md)
+        accuracy={"test_top1": 0.896, "test_top1_interval_95": [0.846, 0.941], "test_top5": 0.924,
+                  "test_top1_angle_ok": 0.992, "test_top1_place_ok": 0.921,
                   "test_top1_flip_average": 0.893, "val_top1": 0.804, "val_top1_flip_average": 0.827,
                   "test_crops": 356, "test_sources": 89, "val_crops": 352, "members": 3,
                   "member_test_top1": [0.885, 0.860, 0.857], "training_samples": 3 * 18880,

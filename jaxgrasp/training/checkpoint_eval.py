@@ -18,6 +18,7 @@ from jaxgrasp.training import distributed
 from jaxgrasp.training.config import TrainConfig
 from jaxgrasp.training.data import dataset_and_split
 from jaxgrasp.training.evaluate import evaluate
+from jaxgrasp.training.intervals import accuracy_interval
 from jaxgrasp.training.state import batch_sharded, make_mesh
 from jaxgrasp.training.step import make_eval_step, put_batch, put_replicated
 
@@ -34,7 +35,8 @@ def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", s
                         figure: str | pathlib.Path | None = None, figure_samples: int = 6,
                         fraction: float | None = None, jacquard_output: str | pathlib.Path | None = None,
                         flip_average: bool = False, say=print, **overrides) -> dict:
-    """Top-1/top-k accuracy, losses and images/s of a checkpoint on a split of its data set.
+    """Top-1/top-k accuracy (with its 95% interval: `jaxgrasp.training.intervals`), losses and images/s of a
+    checkpoint on a split of its data set.
 
     `overrides` are TrainConfig fields (e.g. dataset, dataset_path, split_file, batch_size, iou_threshold).
     With another data set than the run's, every sample is scored ('all'), unless a split is named for it:
@@ -74,6 +76,7 @@ def evaluate_checkpoint(ckpt: str | pathlib.Path, *, step: str | int = "best", s
         from jaxgrasp.training.predictions import write_jacquard_output
 
         metrics["jacquard_output"] = str(write_jacquard_output(jacquard_output, reader, records, config))
+    metrics.update(accuracy_interval(records))
     metrics["per_image_top1"] = [bool(r["top1"]) for r in records]
     metrics["per_image_name"] = [reader.names[r["index"]] for r in records]
     # the best grasp's quality (None: no peak above the decoder's floor), what jaxgrasp.calibration fits
@@ -101,4 +104,8 @@ def summary_line(metrics: dict, top_k: int) -> str:
                  f"top-{top_k} {metrics[f'val_object_top{top_k}_accuracy']:.3f}; every object of the image "
                  f"grasped {metrics['val_scene_accuracy']:.3f} (top-1 per object), "
                  f"{metrics[f'val_scene_top{top_k}_accuracy']:.3f} (top-{top_k})")
+    if "val_accuracy_interval" in metrics:
+        low, high = metrics["val_accuracy_interval"]
+        line += (f"\ntop-1 95% interval {low:.3f}-{high:.3f}: where another draw of as many test images could "
+                 f"put it (a bootstrap over {metrics['val_interval_groups']} {metrics['val_interval_unit']})")
     return line
