@@ -10,8 +10,9 @@ Protocol (fixed before any member trained):
   checkpoint chosen on val. The ensemble averages their maps (`jaxgrasp.models.ensemble`).
 - Calibration (`jaxgrasp.calibration`): the isotonic map of the ensemble's top-1 quality, fitted on val (plain
   and --flip-average decoding).
-- Test, read once at the end: each member, the ensemble, the ensemble with --flip-average; the expected
-  calibration error before and after the val-fitted map.
+- Test, read once at the end: each member, the ensemble, the ensemble with --flip-average, each with its 95%
+  interval over the test photographs (`jaxgrasp.training.intervals`); the expected calibration error before
+  and after the val-fitted map.
 
 A member whose run finished is reused (its metrics.jsonl); an interrupted one resumes. Writes
 `<out>/result.json`, `<out>/table.md` and `<out>/reliability.png`. `--quick` runs the path on a tiny budget.

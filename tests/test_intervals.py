@@ -55,3 +55,22 @@ def test_ids_that_join_every_image_or_no_ids_fall_back_to_single_images():
     per_scene = [_record(True, [0, 1]), _record(False, [0, 1]), _record(True, [0])]  # ids numbered per scene
     assert record_groups(per_scene)[0].tolist() == [0, 1, 2] and record_groups(per_scene)[1] == "images"
     assert record_groups([_record(True), _record(False)])[1] == "images"
+
+
+def test_the_ensemble_report_prints_each_test_figure_with_its_interval():
+    from benchmarks.ensemble_real import table
+
+    def scores(accuracy, low, high):
+        return {"accuracy": accuracy, "accuracy_interval": [low, high], "top5_accuracy": 0.9, "top1_angle_ok": 0.97,
+                "top1_place_ok": 0.85}
+
+    calibration = {"test_before": {"ece": 0.14}, "test_after": {"ece": 0.04}}
+    result = {"members": [{"seed": 0, "best_epoch": 10, "val_top1": 0.875}],
+              "test": {"seed0": scores(0.815, 0.756, 0.871), "ensemble_plain": scores(0.84, 0.784, 0.891),
+                       "ensemble_flip_average": scores(0.837, 0.772, 0.896)},
+              "val": {"plain": {"accuracy": 0.88}, "flip_average": {"accuracy": 0.889}},
+              "calibration": {"plain": calibration, "flip_average": calibration}}
+    lines = table(result).splitlines()
+    assert "test 95% interval (by photograph)" in lines[0]
+    assert lines[2] == "| member seed 0 (epoch 10) | plain | 87.5% | 81.5% | 75.6%-87.1% | 90.0% | 97.0% | 85.0% |"
+    assert lines[3].startswith("| **ensemble of 1** | plain | 88.0% | **84.0%** | 78.4%-89.1% |")
