@@ -194,9 +194,10 @@ def test_the_shipped_ensemble_is_the_one_its_run_measured():
     assert entry.accuracy["val_top1"] == pytest.approx(run["val"]["plain"]["accuracy"], abs=5e-4)
     assert test["ensemble_plain"]["accuracy"] > max(test[f"seed{m['seed']}"]["accuracy"] for m in run["members"])
     # its interval: the photographs of the split's test part drawn again (scored in the reader's sorted order)
+    from jaxgrasp.data.crops import source_id
     from jaxgrasp.training.intervals import bootstrap_interval
 
     split = json.loads((root / "docs/results/real/ensemble/split.json").read_text())
-    photographs = [name.split("_")[0] for name in sorted(split["splits"]["test"])]
+    photographs = [source_id(name) for name in sorted(split["splits"]["test"])]
     assert entry.accuracy["test_top1_interval_95"] == pytest.approx(
         bootstrap_interval(test["ensemble_plain"]["per_image_top1"], photographs), abs=5e-4)

@@ -60,11 +60,11 @@ def test_a_split_file_for_another_data_set_scores_its_part_only(crops, tmp_path)
     assert (everything["split"], everything["samples"]) == ("all", 2)
 
 
-
 @pytest.mark.slow
 def test_the_top1_interval_resamples_whole_photographs(real_data, tmp_path, monkeypatch, capsys):
     """The crops of one photograph share its number as object id: the interval draws photographs, not crops."""
     monkeypatch.setenv("JAXGRASP_CACHE", str(tmp_path / "cache"))
+    from jaxgrasp.data.crops import source_id
     from jaxgrasp.training.intervals import bootstrap_interval
 
     source, root = real_data / "cornell-crops-train", tmp_path / "some"
@@ -72,13 +72,13 @@ def test_the_top1_interval_resamples_whole_photographs(real_data, tmp_path, monk
         (root / folder).mkdir(parents=True)
         for path in sorted((source / folder).glob(f"pcd010?r_*{suffix}")):
             (root / folder / path.name).symlink_to(path)
-    photographs = {path.name.split("_")[0] for path in (root / "Images").iterdir()}
+    photographs = {source_id(path.stem) for path in (root / "Images").iterdir()}
     metrics = _evaluate(root, "--figure", str(tmp_path / "v.png"))
     assert metrics["val_images"] > len(photographs) > 3
     assert (metrics["val_interval_groups"], metrics["val_interval_unit"]) == (
         len(photographs), "groups of images sharing an object id")
     low, high = metrics["val_accuracy_interval"]
-    by_name = [name.split("_")[0] for name in metrics["per_image_name"]]
-    assert (low, high) == bootstrap_interval(metrics["per_image_top1"], by_name)
+    by_photograph = [source_id(name) for name in metrics["per_image_name"]]
+    assert (low, high) == bootstrap_interval(metrics["per_image_top1"], by_photograph)
     assert low <= metrics["val_accuracy"] <= high
     assert f"top-1 95% interval {low:.3f}-{high:.3f}" in capsys.readouterr().out
